@@ -1,0 +1,214 @@
+"""The `ctxnav` command line: one entry point with a subcommand per job."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+from ctxnav.world.cache import default_cache_dir
+from ctxnav.world.classes import CLASSES, ROOM_TYPES
+from ctxnav.world.navigation import NavigationConfig
+from ctxnav.world.render import RenderConfig
+from ctxnav.world.rooms import Splits
+from ctxnav.world.scene import WorldConfig
+
+
+def _add_world_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("world")
+    g.add_argument("--width", type=int, default=RenderConfig.width, help="render width in pixels (default 400)")
+    g.add_argument("--height", type=int, default=RenderConfig.height, help="render height in pixels (default 300)")
+    g.add_argument(
+        "--grid-step",
+        type=float,
+        default=NavigationConfig.grid_step,
+        help="metres between positions (default 0.5; 0.25 and 0.1 also work)",
+    )
+    g.add_argument(
+        "--cache-dir",
+        default=str(default_cache_dir()),
+        help="scene cache folder (default $CTXNAV_CACHE or ~/.cache/ctxnav); 'none' disables it",
+    )
+
+
+def _world_config(args: argparse.Namespace, cache_rgb: bool = False) -> WorldConfig:
+    cache_dir = None if args.cache_dir.lower() == "none" else args.cache_dir
+    return WorldConfig(
+        render=RenderConfig(width=args.width, height=args.height),
+        navigation=NavigationConfig(grid_step=args.grid_step),
+        cache_dir=cache_dir,
+        cache_rgb=cache_rgb,
+    )
+
+
+def _scene_index(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"scene index must be >= 0, got {value}")
+    return value
+
+
+def _index_range(text: str) -> list[int]:
+    """'3', '0-9' or '0,2,5' -> indices."""
+    out: list[int] = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        lo, hi = _scene_index(a), _scene_index(b) if b else _scene_index(a)
+        out.extend(range(lo, hi + 1))
+    return out
+
+
+def cmd_classes(args: argparse.Namespace) -> int:
+    if args.json:
+        print(
+            json.dumps([{**asdict(c), "rooms": {r: asdict(o) for r, o in c.rooms.items()}} for c in CLASSES], indent=1)
+        )
+    else:
+        for c in CLASSES:
+            print(f"{c.name:<18} {c.shape:<10} on {'/'.join(c.support):<40} rooms {','.join(c.rooms)}")
+        print(f"{len(CLASSES)} classes")
+    return 0
+
+
+def cmd_scene(args: argparse.Namespace) -> int:
+    import cv2
+    from ctxnav.world.describe import scene_summary
+    from ctxnav.world.preview import scene_preview
+    from ctxnav.world.scene import Scene
+
+    scene = Scene(args.room, args.index, _world_config(args))
+    if args.image:
+        Path(args.image).parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(args.image, scene_preview(scene)):
+            raise SystemExit(f"could not write image {args.image!r} (use a .png or .jpg name)")
+        print(f"wrote {args.image}", file=sys.stderr)
+    if args.json or not args.image:
+        if scene.missing_states() and not scene.load_cache():
+            from ctxnav.progress import Progress
+
+            scene.ensure_observed(Progress(len(scene.missing_states()), f"rendering {scene.name}", unit="states"))
+        print(json.dumps(scene_summary(scene), indent=1))
+    return 0
+
+
+def _scene_list(rooms: list[str], split: str, indices: str | None, splits: Splits) -> list[tuple[str, int]]:
+    if indices:
+        chosen = _index_range(indices)
+    elif split == "all":
+        chosen = [*splits.indices("train"), *splits.indices("validation"), *splits.indices("test")]
+    else:
+        chosen = list(splits.indices(split))
+    return [(room, i) for room in rooms for i in chosen]
+
+
+def cmd_precompute(args: argparse.Namespace) -> int:
+    from ctxnav.world.precompute import precompute
+
+    config = _world_config(args, cache_rgb=args.rgb)
+    if config.cache_dir is None:
+        raise SystemExit("precompute needs a cache folder: --cache-dir must not be 'none'")
+    scenes = _scene_list(args.rooms, args.split, args.indices, Splits(train_scenes=args.train_scenes))
+    reports = precompute(scenes, config, workers=args.workers)
+    fresh = sum(r.rendered for r in reports)
+    print(f"{len(reports)} scenes in {config.cache_dir}: {fresh} rendered, {len(reports) - fresh} already cached")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from ctxnav.benchmarks import world
+
+    result = world.run(quick=args.quick)
+    print(world.table(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+def cmd_cluster(args: argparse.Namespace) -> int:
+    """The main job. Until the services land (issue 4) it prepares what the cluster needs: the
+    train scenes' caches (with progress) and a preview of each scene for a look."""
+    import cv2
+    from ctxnav.world.precompute import precompute
+    from ctxnav.world.preview import scene_preview
+    from ctxnav.world.scene import Scene
+
+    config = _world_config(args)
+    if config.cache_dir is None:
+        raise SystemExit("the cluster needs a cache folder: --cache-dir must not be 'none'")
+    scenes = _scene_list(args.rooms, "train", None, Splits(train_scenes=args.train_scenes))
+    out = Path(args.run_dir) / "previews"
+    out.mkdir(parents=True, exist_ok=True)
+    print(
+        f"preparing {len(scenes)} train scenes with {args.workers} workers; cache {config.cache_dir}", file=sys.stderr
+    )
+    precompute(scenes, config, workers=args.workers)
+    for room, index in scenes:
+        scene = Scene(room, index, config)
+        cv2.imwrite(str(out / f"{scene.name}.png"), scene_preview(scene))
+    print(f"scene previews in {out}/")
+    print("the actor, learner and evaluator services are not built yet (issue 4); this job will start them.")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ctxnav", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("classes", help="print the object class table")
+    p.add_argument("--json", action="store_true", help="the full table as JSON")
+    p.set_defaults(func=cmd_classes)
+
+    p = sub.add_parser("scene", help="preview a scene (image) and/or summarise it (JSON)")
+    p.add_argument("--room", required=True, choices=ROOM_TYPES)
+    p.add_argument("--index", required=True, type=_scene_index, help="scene index (0-19 train, 20-24 val, 25-29 test)")
+    p.add_argument("--image", help="write the preview PNG here")
+    p.add_argument("--json", action="store_true", help="print the summary (renders every state once, then cached)")
+    _add_world_args(p)
+    p.set_defaults(func=cmd_scene)
+
+    p = sub.add_parser("precompute", help="render scenes' states into the disk cache, in parallel")
+    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
+    p.add_argument("--split", choices=["train", "validation", "test", "all"], default="train")
+    p.add_argument("--indices", help="explicit indices, e.g. 0-9 or 3,25 (overrides --split)")
+    p.add_argument("--train-scenes", type=int, default=Splits.train_scenes, help="train scenes used per room type")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes (default: all CPUs)")
+    p.add_argument("--rgb", action="store_true", help="also cache RGB frames (large; see docs/benchmarks.md)")
+    _add_world_args(p)
+    p.set_defaults(func=cmd_precompute)
+
+    p = sub.add_parser("bench", help="benchmarks: print a table, optionally write JSON")
+    p.add_argument("suite", choices=["world"])
+    p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
+    p.add_argument("--json", help="write the results as JSON here")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("cluster", help="the main job: a local cluster (now: prepare scenes and previews)")
+    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
+    p.add_argument("--train-scenes", type=int, default=Splits.train_scenes, help="train scenes per room type")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--run-dir", default="runs/local", help="where reports and previews go")
+    _add_world_args(p)
+    p.set_defaults(func=cmd_cluster)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+    try:
+        return args.func(args)
+    except ValueError as e:
+        parser.exit(2, f"ctxnav {args.command}: error: {e}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

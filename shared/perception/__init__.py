@@ -1,0 +1,1 @@
+"""Perception: what the agent detects in a view (boxes from segmentation; a detector interface)."""

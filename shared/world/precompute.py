@@ -1,0 +1,92 @@
+"""Render every state of many scenes into the disk cache, in parallel across processes.
+
+Work is cut into chunks of states so that even one large scene keeps all workers busy; each
+worker keeps its own PyBullet client and the scenes it has built. The parent gathers a scene's
+chunks and writes its cache file atomically once they are all in.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import dataclass
+
+import numpy as np
+from ctxnav.progress import Progress
+from ctxnav.world.scene import Scene, WorldConfig
+
+CHUNK_STATES = 64  # states per work item: small enough to balance, large enough to amortise IPC
+
+_worker_scenes: dict[tuple[str, int], Scene] = {}
+
+
+def _render_chunk(
+    args: tuple[str, int, WorldConfig, int, int],
+) -> tuple[str, int, int, list[np.ndarray], np.ndarray | None]:
+    room, index, config, start, stop = args
+    scene = _worker_scenes.get((room, index))
+    if scene is None:
+        _worker_scenes.clear()  # one scene at a time per worker keeps memory flat
+        scene = _worker_scenes[(room, index)] = Scene(room, index, config)
+    boxes, frames = [], []
+    for s in range(start, stop):
+        if config.cache_rgb:
+            frames.append(scene.view(s).rgb)
+        boxes.append(scene.boxes(s))
+    return room, index, start, boxes, (np.stack(frames) if frames else None)
+
+
+@dataclass
+class PrecomputeReport:
+    scene: str
+    states: int
+    rendered: bool  # False: a valid cache was already there
+
+
+def precompute(
+    scenes: list[tuple[str, int]], config: WorldConfig, workers: int = 1, show_progress: bool = True
+) -> list[PrecomputeReport]:
+    if config.cache_dir is None:
+        raise ValueError("precompute needs world.cache_dir")
+    todo: dict[tuple[str, int], Scene] = {}
+    reports = []
+    for room, index in scenes:
+        scene = Scene(room, index, config)
+        if scene.load_cache():
+            reports.append(PrecomputeReport(scene.name, scene.num_states, False))
+        else:
+            todo[(room, index)] = scene
+    jobs = [
+        (room, index, config, a, min(a + CHUNK_STATES, sc.num_states))
+        for (room, index), sc in todo.items()
+        for a in range(0, sc.num_states, CHUNK_STATES)
+    ]
+    total = sum(sc.num_states for sc in todo.values())
+    progress = Progress(total, "precompute", unit="states") if show_progress and total else None
+    frames: dict[tuple[str, int], np.ndarray] = {}
+    remaining = {key: sc.num_states for key, sc in todo.items()}
+
+    def collect(result) -> None:
+        room, index, start, boxes, rgb = result
+        scene = todo[(room, index)]
+        for i, b in enumerate(boxes):
+            scene.set_boxes(start + i, b)
+        if rgb is not None:
+            if (room, index) not in frames:
+                rc = config.render
+                frames[(room, index)] = np.zeros((scene.num_states, rc.height, rc.width, 3), np.uint8)
+            frames[(room, index)][start : start + len(rgb)] = rgb
+        remaining[(room, index)] -= len(boxes)
+        if remaining[(room, index)] == 0:
+            scene.save_cache(frames.pop((room, index), None))
+            reports.append(PrecomputeReport(scene.name, scene.num_states, True))
+        if progress is not None:
+            progress.update(len(boxes))
+
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            collect(_render_chunk(job))
+    else:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for result in pool.imap_unordered(_render_chunk, jobs):
+                collect(result)
+    return reports

@@ -1,0 +1,111 @@
+"""Room types: size ranges, shell colours, the paper's target lists and the scene splits."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ctxnav.world.classes import ROOM_TYPES, check_room_type
+
+
+@dataclass(frozen=True)
+class RoomType:
+    """What a room type's shell looks like and which targets the paper searched for in it."""
+
+    name: str
+    width: tuple[float, float]  # metres along x
+    depth: tuple[float, float]  # metres along y
+    height: tuple[float, float]
+    floor_palette: tuple[str, ...]
+    wall_palette: tuple[str, ...]
+    known_targets: tuple[str, ...]  # paper V-A, trained on
+    unseen_targets: tuple[str, ...]  # paper V-A, only evaluated
+
+
+# Sizes: AI2-THOR's bathrooms are small and its living rooms broad (paper V-E); these ranges keep
+# that order. The paper's targets are copied verbatim from section V-A.
+ROOMS: dict[str, RoomType] = {
+    "kitchen": RoomType(
+        "kitchen",
+        (4.0, 5.5),
+        (4.5, 6.5),
+        (2.6, 2.9),
+        ("#d9d2c5", "#a89f91", "#7a6a58", "#e8e4dc"),
+        ("#f3efe6", "#e3ecef", "#f6e7c8"),
+        ("Toaster", "Microwave", "Fridge", "CoffeeMachine", "GarbageCan", "Bowl"),
+        ("Mug", "Pot", "Cup"),
+    ),
+    "living_room": RoomType(
+        "living_room",
+        (5.0, 7.0),
+        (5.5, 8.0),
+        (2.7, 3.0),
+        ("#9c6b3f", "#b38b5d", "#7d5a3c", "#c9b79c"),
+        ("#efe9e1", "#dfe8df", "#e9dcc9"),
+        ("Pillow", "Laptop", "Television", "GarbageCan", "Bowl"),
+        ("Sofa", "Box", "TableTop"),
+    ),
+    "bedroom": RoomType(
+        "bedroom",
+        (3.5, 5.0),
+        (4.0, 5.5),
+        (2.6, 2.8),
+        ("#a47551", "#c4a484", "#8b6f56", "#b9a48f"),
+        ("#e7eef3", "#f1e6f0", "#f4f0e4"),
+        ("HousePlant", "Lamp", "Book", "AlarmClock"),
+        ("Mirror", "CD", "CellPhone"),
+    ),
+    "bathroom": RoomType(
+        "bathroom",
+        (2.6, 3.6),
+        (3.0, 4.0),
+        (2.5, 2.7),
+        ("#e6e6e6", "#c9d6df", "#b0b8bf", "#f0ece2"),
+        ("#ffffff", "#dff0f5", "#eef5ea"),
+        ("Sink", "ToiletPaper", "SoapBottle", "LightSwitch"),
+        ("Toilet", "Towel"),
+    ),
+}
+assert tuple(ROOMS) == ROOM_TYPES
+
+
+def get_room(name: str) -> RoomType:
+    return ROOMS[check_room_type(name)]
+
+
+@dataclass(frozen=True)
+class Splits:
+    """Scene indices per room type. The index space is unbounded; these are the benchmark's.
+
+    Following the paper: indices 0-19 are the train pool of which the first `train_scenes` are
+    used (10 in the paper), 20-24 are validation and 25-29 the 5 unseen test scenes.
+    """
+
+    train_scenes: int = 10
+    train_pool: tuple[int, int] = (0, 20)
+    validation: tuple[int, int] = (20, 25)
+    test: tuple[int, int] = (25, 30)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.train_scenes <= self.train_pool[1] - self.train_pool[0]:
+            raise ValueError(
+                f"splits.train_scenes must be in 1..{self.train_pool[1] - self.train_pool[0]}, got {self.train_scenes}"
+            )
+
+    def indices(self, split: str) -> range:
+        if split == "train":
+            return range(self.train_pool[0], self.train_pool[0] + self.train_scenes)
+        if split in ("validation", "val"):
+            return range(*self.validation)
+        if split == "test":
+            return range(*self.test)
+        raise ValueError(f"unknown split {split!r}; allowed: train, validation, test")
+
+
+def targets_for(room: str, which: str = "known") -> tuple[str, ...]:
+    """The paper's `known` or `unseen` target classes for a room type."""
+    r = get_room(room)
+    if which == "known":
+        return r.known_targets
+    if which == "unseen":
+        return r.unseen_targets
+    raise ValueError(f"unknown target set {which!r}; allowed: known, unseen")

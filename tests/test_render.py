@@ -1,0 +1,91 @@
+import hashlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from ctxnav.world.boxes import CLASS_ID, PIXELS, X1, X2, Y1, Y2, boxes_from_segmentation
+from ctxnav.world.render import RenderConfig, Renderer
+from ctxnav.world.scene import Scene, WorldConfig
+
+from tests.test_navigation import box_room
+
+RENDER_HASH = """
+from ctxnav.world.render import RenderConfig
+from ctxnav.world.scene import Scene, WorldConfig
+import hashlib
+s = Scene("{room}", {index}, WorldConfig(render=RenderConfig(width=160, height=120)))
+v = s.view({state})
+print(hashlib.sha256(v.rgb.tobytes() + v.instance.tobytes()).hexdigest())
+"""
+
+
+def _hash(room, index, state):
+    out = subprocess.run(
+        [sys.executable, "-c", RENDER_HASH.format(room=room, index=index, state=state)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return out.stdout.strip()
+
+
+def test_renders_are_byte_identical_across_processes(small_world):
+    scene = Scene("kitchen", 2, small_world)
+    v = scene.view(40)
+    here = hashlib.sha256(v.rgb.tobytes() + v.instance.tobytes()).hexdigest()
+    assert _hash("kitchen", 2, 40) == here
+    assert _hash("kitchen", 3, 40) != here
+
+
+def test_boxes_from_segmentation_on_a_known_mask():
+    mask = -np.ones((6, 8), dtype=np.int32)
+    mask[1:3, 2:5] = 0  # 2 rows x 3 columns of instance 0
+    mask[4, 7] = 1
+    mask[0, 0] = 1  # instance 1 split in two places: its box spans both
+    classes = np.array([5, 9])
+    b = boxes_from_segmentation(mask, classes)
+    assert b.tolist() == [[0, 5, 2, 1, 5, 3, 6], [1, 9, 0, 0, 8, 5, 2]]
+    assert len(boxes_from_segmentation(-np.ones((3, 3), np.int32), classes)) == 0
+
+
+def test_depth_is_metric_and_segmentation_maps_to_instances():
+    lay = box_room(4.0, 4.0, [(2.8, 1.6, 3.2, 2.4)])  # a box whose near face is 0.8 m ahead of x=2.0
+    cfg = RenderConfig(width=64, height=48, camera_height=0.5)  # the box is 1 m tall
+    r = Renderer(cfg)
+    r.build(lay)
+    view = r.render(2.0, 2.0, 0.0, 0.0)
+    cy, cx = cfg.height // 2, cfg.width // 2
+    assert view.instance[cy, cx] == 0
+    assert abs(float(view.depth[cy, cx]) - 0.8) < 0.03
+    # looking away from the box: the far wall at x=0 is 2.0 m away and is not an object
+    back = r.render(2.0, 2.0, 180.0, 0.0)
+    assert back.instance[cy, cx] == -1 and abs(float(back.depth[cy, cx]) - 2.0) < 0.05
+    r.close()
+
+
+def test_each_state_is_rendered_at_most_once(small_world):
+    scene = Scene("bathroom", 3, small_world)
+    for _ in range(3):
+        for s in (0, 5, 9):
+            scene.boxes(s)
+    assert scene.renders == 3
+
+
+def test_boxes_are_consistent_with_the_view(small_world):
+    scene = Scene("bedroom", 1, small_world)
+    for s in range(0, scene.num_states, 97):
+        view = scene.view(s)
+        for row in scene.boxes(s):
+            pix = view.instance == row[0]
+            ys, xs = np.nonzero(pix)
+            assert row[PIXELS] == pix.sum() and row[CLASS_ID] == scene.class_of_instance[row[0]]
+            assert (row[X1], row[Y1], row[X2], row[Y2]) == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+
+
+def test_render_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="render.width/height"):
+        RenderConfig(width=4)
+    with pytest.raises(ValueError, match="render.vertical_fov"):
+        RenderConfig(vertical_fov=0)
+    assert WorldConfig().render.width == 400
