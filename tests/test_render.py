@@ -89,3 +89,9 @@ def test_render_config_errors_name_the_field():
     with pytest.raises(ValueError, match="render.vertical_fov"):
         RenderConfig(vertical_fov=0)
     assert WorldConfig().render.width == 400
+
+
+def test_out_of_range_states_are_named(small_world):
+    scene = Scene("bathroom", 3, small_world)
+    with pytest.raises(ValueError, match=r"state 99999 is out of range for bathroom_003: allowed 0\.\."):
+        scene.boxes(99999)

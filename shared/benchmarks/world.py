@@ -177,7 +177,7 @@ def run(quick: bool = False) -> dict:
 def table(result: dict) -> str:
     lines = [
         "scene build (median)",
-        f"{'room':<12} {'layout ms':>10} {'scene ms':>10} {'pybullet ms':>12} {'states':>7}",
+        f"{'room':<12} {'layout ms':>10} {'total ms':>10} {'pybullet ms':>12} {'states':>7}",
     ]
     for r in result["build"]:
         lines.append(

@@ -11,7 +11,7 @@ the outcome (success / done_failure / lost_failure) and the episode's SPL.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import gymnasium as gym
 import numpy as np
@@ -61,10 +61,13 @@ class ObjectSearchEnv(gym.Env):
     ) -> None:
         self.config = config
         self.render_mode = render_mode
+        # Image observations are memoised so each state is still rendered at most once per process.
+        images = config.observe_rgb or config.observe_depth
+        world = replace(config.world, memoise_views=True) if images else config.world
         self.scenes = (
             scenes
             if scenes is not None
-            else [Scene(room, i, config.world) for room in config.room_types for i in config.indices()]
+            else [Scene(room, i, world) for room in config.room_types for i in config.indices()]
         )
         self.sampler = EpisodeSampler(self.scenes, config.targets, config.task)
         rc = config.world.render

@@ -86,8 +86,13 @@ class Scene:
             self._views[state] = view
         return view
 
+    def _check(self, state: int) -> None:
+        if not 0 <= state < self.graph.num_states:
+            raise ValueError(f"state {state} is out of range for {self.name}: allowed 0..{self.graph.num_states - 1}")
+
     def view(self, state: int) -> View:
         """The full rendered view of `state` (memoised if the config says so)."""
+        self._check(state)
         return self._views.get(state) or self._render(state)
 
     def rgb(self, state: int) -> np.ndarray:
@@ -98,6 +103,7 @@ class Scene:
 
     def boxes(self, state: int) -> np.ndarray:
         """Ground-truth boxes seen in `state` (see `ctxnav.world.boxes`), memoised."""
+        self._check(state)
         b = self._boxes[state]
         if b is None:
             self._render(state)

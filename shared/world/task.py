@@ -215,7 +215,7 @@ class EpisodeSampler:
 
     def _drop(self, scene: Scene, target: str, reason: str) -> None:
         self.dropped.append((scene.name, target, reason))
-        log.info("target %s dropped for scene %s: %s", target, scene.name, reason)
+        log.warning("target %s dropped for scene %s: %s", target, scene.name, reason)
 
     def sample(self) -> SearchEpisode:
         scene, tmap, starts = self.tasks[int(self.rng.integers(len(self.tasks)))]
