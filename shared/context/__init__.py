@@ -1,0 +1,1 @@
+"""Context: class embeddings and the context grid built from detected boxes (paper section IV)."""

@@ -1,0 +1,1 @@
+"""Models: the policies (Random, Baseline, Ours and its variants) and frozen visual features."""
