@@ -76,6 +76,7 @@ def cmd_classes(args: argparse.Namespace) -> int:
 
 def cmd_scene(args: argparse.Namespace) -> int:
     import cv2
+
     from ctxnav.world.describe import scene_summary
     from ctxnav.world.preview import scene_preview
     from ctxnav.world.scene import Scene
@@ -129,10 +130,72 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiment(args: argparse.Namespace):
+    """An ExperimentConfig from the `train` flags (defaults are each config's own)."""
+    from ctxnav.context.embeddings import EmbeddingConfig
+    from ctxnav.learning.experiment import ExperimentConfig
+    from ctxnav.learning.learner import LearnerConfig
+    from ctxnav.models.policies import ModelConfig
+    from ctxnav.world.task import TaskConfig
+
+    targets = args.targets if args.targets in ("known", "unseen") else tuple(t for t in args.targets.split(",") if t)
+    learner = {
+        k: v
+        for k, v in (
+            ("gamma", args.gamma),
+            ("learning_rate", args.lr),
+            ("reward_clip", args.reward_clip),
+            ("rmsprop_eps", args.rmsprop_eps),
+            ("entropy_coef", args.entropy),
+        )
+        if v is not None
+    }
+    return ExperimentConfig(
+        room_types=tuple(args.rooms),
+        scene_indices=tuple(_index_range(args.indices)) if args.indices else None,
+        targets=targets,
+        splits=Splits(train_scenes=args.train_scenes),
+        world=_world_config(args),
+        task=TaskConfig(max_steps=args.max_steps),
+        model=ModelConfig(name=args.model),
+        learner=LearnerConfig(total_frames=args.frames, **learner),
+        embedding=EmbeddingConfig(name=args.embedding, vectors_path=args.vectors),
+        num_envs=args.num_envs,
+        seed=args.seed,
+    )
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from ctxnav.learning.local import train_local
+
+    if not args.local:
+        raise SystemExit("only --local training exists so far (the distributed services are issue 4)")
+    config = _experiment(args)
+    result = train_local(
+        config,
+        run_dir=args.run_dir,
+        max_seconds=args.minutes * 60 if args.minutes else None,
+        log_interval=args.log_interval,
+        eval_episodes=args.eval_episodes,
+    )
+    print(
+        f"trained {result.frames} frames in {result.seconds:.0f} s ({result.frames / result.seconds:.0f} frames/s),"
+        f" {result.episodes} episodes; learning curve in {args.run_dir}/curve.jsonl"
+    )
+    if result.final:
+        o = result.final["overall"]
+        print(
+            f"final evaluation ({o['episodes']} episodes, 300-step limit): success {100 * o['success']:.1f}%,"
+            f" SPL {o['spl']:.3f}, lost {100 * o['lost_failure']:.1f}%, done failures {100 * o['done_failure']:.1f}%"
+        )
+    return 0
+
+
 def cmd_cluster(args: argparse.Namespace) -> int:
     """The main job. Until the services land (issue 4) it prepares what the cluster needs: the
     train scenes' caches (with progress) and a preview of each scene for a look."""
     import cv2
+
     from ctxnav.world.precompute import precompute
     from ctxnav.world.preview import scene_preview
     from ctxnav.world.scene import Scene
@@ -187,6 +250,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
     p.add_argument("--json", help="write the results as JSON here")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("train", help="train a policy (--local: in-process actors, for debugging and small runs)")
+    p.add_argument("--local", action="store_true", help="run the learner with in-process actors")
+    p.add_argument(
+        "--model",
+        default="ours_grid",
+        help="random, baseline, ours, ours_grid, ours_no_context or ours_lstm (default ours_grid)",
+    )
+    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
+    p.add_argument("--indices", help="scene indices, e.g. 0-1 (default: the train split)")
+    p.add_argument("--train-scenes", type=int, default=Splits.train_scenes, help="train scenes per room type")
+    p.add_argument("--targets", default="known", help="known, unseen, or class names, e.g. Toaster,Microwave")
+    p.add_argument("--frames", type=int, default=2_000_000, help="frame budget (the learning rate decays to 0 over it)")
+    p.add_argument("--minutes", type=float, help="stop after this many minutes even if frames are left")
+    p.add_argument("--num-envs", type=int, default=16, help="episodes stepped together")
+    p.add_argument("--max-steps", type=int, default=200, help="training episode step limit (public code: 200)")
+    p.add_argument("--embedding", default="spatial", help="spatial, semantic or vectors (with --vectors FILE)")
+    p.add_argument("--vectors", help="a word2vec or GloVe file, for --embedding vectors")
+    p.add_argument("--gamma", type=float, help="discount (default 0.99; public code 0.7)")
+    p.add_argument("--lr", type=float, help="RMSProp learning rate (default 7e-4)")
+    p.add_argument("--rmsprop-eps", type=float, help="RMSProp epsilon (default 1e-5; public code 0.1)")
+    p.add_argument("--entropy", type=float, help="entropy bonus coefficient (default 0.01)")
+    p.add_argument("--reward-clip", type=float, help="clip rewards to [-c, c] in the update (default off)")
+    p.add_argument("--eval-episodes", type=int, default=0, help="fixed evaluation episodes per scene and target")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--log-interval", type=float, default=10.0, help="seconds between status lines")
+    p.add_argument("--run-dir", default="runs/train-local", help="learning curve, config, model, evaluation")
+    _add_world_args(p)
+    p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("cluster", help="the main job: a local cluster (now: prepare scenes and previews)")
     p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))

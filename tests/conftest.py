@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from ctxnav.world.render import RenderConfig
 from ctxnav.world.scene import Scene, WorldConfig
 

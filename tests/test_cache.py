@@ -2,6 +2,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+
 from ctxnav.world.navigation import NavigationConfig
 from ctxnav.world.precompute import precompute
 from ctxnav.world.render import RenderConfig

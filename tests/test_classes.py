@@ -1,6 +1,7 @@
 import re
 
 import pytest
+
 from ctxnav.world.classes import CLASS_NAMES, CLASSES, ROOM_TYPES, get_class, validate_table
 from ctxnav.world.rooms import ROOMS, Splits, targets_for
 

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
-from ctxnav.world.env import EnvConfig, ObjectSearchEnv
 from gymnasium.utils.env_checker import check_env
+
+from ctxnav.world.env import EnvConfig, ObjectSearchEnv
 
 
 @pytest.fixture(scope="module")
@@ -16,6 +17,7 @@ def test_passes_gymnasiums_own_checker(env):
 
 def test_registered_with_gymnasium(bathroom, small_world):
     import gymnasium as gym
+
     from ctxnav.world.env import ENV_ID
 
     cfg = EnvConfig(room_types=("bathroom",), scene_indices=(1,), world=small_world)

@@ -3,6 +3,7 @@ import json
 
 import numpy as np
 import pytest
+
 from ctxnav.world.classes import ROOM_TYPES, get_class
 from ctxnav.world.geometry import OVERLAP_TOLERANCE
 from ctxnav.world.layout import GENERATOR_VERSION, SceneLayout, generate_layout

@@ -2,6 +2,7 @@ from collections import deque
 
 import numpy as np
 import pytest
+
 from ctxnav.world.geometry import point_rect_distance
 from ctxnav.world.layout import Instance, SceneLayout
 from ctxnav.world.navigation import (

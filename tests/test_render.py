@@ -4,10 +4,10 @@ import sys
 
 import numpy as np
 import pytest
+
 from ctxnav.world.boxes import CLASS_ID, PIXELS, X1, X2, Y1, Y2, boxes_from_segmentation
 from ctxnav.world.render import RenderConfig, Renderer
 from ctxnav.world.scene import Scene, WorldConfig
-
 from tests.test_navigation import box_room
 
 RENDER_HASH = """

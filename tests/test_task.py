@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+
 from ctxnav.world.classes import ROOM_TYPES
 from ctxnav.world.navigation import ACTIONS, DONE
 from ctxnav.world.rooms import get_room

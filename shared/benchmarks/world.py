@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as p
+
 from ctxnav.world.classes import ROOM_TYPES
 from ctxnav.world.env import EnvConfig, ObjectSearchEnv
 from ctxnav.world.layout import generate_layout

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
+
 from ctxnav.world.scene import Scene
 
 

@@ -10,21 +10,17 @@ checks, is reported, and the caller rebuilds it.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from ctxnav.storage import CacheError, key_hash, read_npz, write_npz
 from ctxnav.world.boxes import BOX_COLUMNS
 
 CACHE_FORMAT = 1
 
-
-class CacheError(Exception):
-    """A cache file that exists but cannot be used (corrupt, truncated, or for other settings)."""
+__all__ = ["CACHE_FORMAT", "CacheError", "cache_path", "default_cache_dir", "load", "save"]
 
 
 def default_cache_dir() -> Path:
@@ -33,51 +29,31 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "ctxnav"
 
 
-def cache_key(meta: dict) -> str:
-    return hashlib.sha256(json.dumps({**meta, "format": CACHE_FORMAT}, sort_keys=True).encode()).hexdigest()
+def _key(meta: dict) -> dict:
+    return {**meta, "format": CACHE_FORMAT}
 
 
 def cache_path(cache_dir: Path, scene_name: str, meta: dict, rgb: bool) -> Path:
-    return Path(cache_dir) / f"{scene_name}-{cache_key(meta)[:16]}{'-rgb' if rgb else ''}.npz"
+    return Path(cache_dir) / f"{scene_name}-{key_hash(_key(meta))[:16]}{'-rgb' if rgb else ''}.npz"
 
 
 def save(path: Path, meta: dict, boxes: list[np.ndarray], rgb: np.ndarray | None = None) -> None:
     """Write one scene's state boxes (and RGB frames) to `path` atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     offsets = np.zeros(len(boxes) + 1, dtype=np.int64)
     offsets[1:] = np.cumsum([len(b) for b in boxes])
     arrays = {
-        "key": np.frombuffer(json.dumps({**meta, "format": CACHE_FORMAT}, sort_keys=True).encode(), dtype=np.uint8),
         "boxes": np.concatenate(boxes).astype(np.int32) if boxes else np.zeros((0, len(BOX_COLUMNS)), np.int32),
         "offsets": offsets,
     }
     if rgb is not None:
         arrays["rgb"] = rgb
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_npz(path, _key(meta), arrays)
 
 
 def load(path: Path, meta: dict, num_states: int, want_rgb: bool) -> tuple[list[np.ndarray], np.ndarray | None]:
     """The boxes per state (and RGB) stored at `path`; CacheError if the file is not usable."""
-    expected = json.dumps({**meta, "format": CACHE_FORMAT}, sort_keys=True)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            if bytes(data["key"]).decode() != expected:
-                raise CacheError(f"{path} was written for other settings or another generator version")
-            boxes, offsets = data["boxes"], data["offsets"]
-            rgb = data["rgb"] if want_rgb else None
-    except CacheError:
-        raise
-    except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError, UnicodeDecodeError) as e:
-        raise CacheError(f"{path} is corrupt or truncated: {type(e).__name__}: {e}") from e
+    data = read_npz(path, _key(meta), ("boxes", "offsets", "rgb") if want_rgb else ("boxes", "offsets"))
+    boxes, offsets, rgb = data["boxes"], data["offsets"], data.get("rgb")
     if (
         offsets.shape != (num_states + 1,)
         or offsets[0] != 0

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import gymnasium as gym
 import numpy as np
+
 from ctxnav.world.boxes import CLASS_ID, INSTANCE, PIXELS
 from ctxnav.world.classes import CLASS_NAMES, ROOM_TYPES, check_room_type
 from ctxnav.world.navigation import ACTIONS

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from ctxnav.world.classes import CLASS_INDEX, ObjectClass, Occurrence, classes_in, get_class, placement_level
 from ctxnav.world.geometry import boxes_overlap, point_rect_distance, rect_rect_distance
 from ctxnav.world.rooms import get_room

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from ctxnav.world.geometry import point_rect_distance
 from ctxnav.world.layout import AGENT_RADIUS, SceneLayout
 

@@ -11,6 +11,7 @@ import multiprocessing as mp
 from dataclasses import dataclass
 
 import numpy as np
+
 from ctxnav.progress import Progress
 from ctxnav.world.scene import Scene, WorldConfig
 

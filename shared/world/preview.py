@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+
 from ctxnav.world.boxes import CLASS_ID, X1, X2, Y1, Y2
 from ctxnav.world.classes import CLASS_NAMES, get_class
 from ctxnav.world.navigation import HEADINGS

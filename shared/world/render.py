@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import pybullet as p
+
 from ctxnav.world.layout import SceneLayout
 
 WALL_THICKNESS = 0.05  # metres, outside the room's interior
@@ -24,7 +25,7 @@ class RenderConfig:
 
     width: int = 400  # pixels
     height: int = 300  # pixels
-    vertical_fov: float = 60.0  # degrees
+    vertical_fov: float = 90.0  # degrees; AI2-THOR's default field of view (vertical, as Unity measures it)
     camera_height: float = 1.5  # metres above the floor
     near: float = 0.05  # metres, clipping plane
     far: float = 20.0  # metres, clipping plane

@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from ctxnav.world import cache
 from ctxnav.world.boxes import boxes_from_segmentation
 from ctxnav.world.geometry import point_rect_distance

@@ -9,9 +9,11 @@ Success = Done while visible; Done elsewhere = done failure; the step limit = lo
 from __future__ import annotations
 
 import logging
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
+
 from ctxnav.world.boxes import CLASS_ID, INSTANCE, PIXELS, X1, X2, Y1, Y2
 from ctxnav.world.classes import CLASS_INDEX, get_class
 from ctxnav.world.navigation import ACTIONS, DONE
@@ -216,6 +218,18 @@ class EpisodeSampler:
     def _drop(self, scene: Scene, target: str, reason: str) -> None:
         self.dropped.append((scene.name, target, reason))
         log.warning("target %s dropped for scene %s: %s", target, scene.name, reason)
+
+    def fixed_episodes(self, per_pair: int, seed: int = 0) -> list[SearchEpisode]:
+        """`per_pair` episodes for every (scene, target), fixed by `seed` alone: each pair draws
+        its starts from its own generator keyed by its names, so adding a scene or target does
+        not change the others' episodes, and two evaluations of one checkpoint agree."""
+        episodes = []
+        for scene, tmap, starts in self.tasks:
+            key = [seed, zlib.crc32(scene.name.encode()), zlib.crc32(tmap.target.encode())]
+            rng = np.random.default_rng(np.random.SeedSequence(key))
+            picks = rng.choice(starts, size=per_pair, replace=len(starts) < per_pair)
+            episodes.extend(SearchEpisode(scene, tmap, int(s), self.config) for s in picks)
+        return episodes
 
     def sample(self) -> SearchEpisode:
         scene, tmap, starts = self.tasks[int(self.rng.integers(len(self.tasks)))]

@@ -1,0 +1,118 @@
+"""The run configuration shared by local training, the actors, the learner and the evaluator,
+and the pieces built from it (scenes, embeddings, CNN features, the model, episode slots)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+from torch import nn
+
+from ctxnav.context.embeddings import EmbeddingConfig, load_embedding
+from ctxnav.context.grid import GridConfig
+from ctxnav.learning.learner import LearnerConfig
+from ctxnav.learning.vec_env import VecSearch
+from ctxnav.models.features import FeatureConfig, FeatureExtractor, scene_features
+from ctxnav.models.policies import ModelConfig, build_model
+from ctxnav.progress import Progress
+from ctxnav.world.classes import ROOM_TYPES, check_room_type, get_class
+from ctxnav.world.rooms import Splits
+from ctxnav.world.scene import Scene, WorldConfig
+from ctxnav.world.task import EpisodeSampler, TaskConfig
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """What to train on and with what. Every part is a documented config of its own."""
+
+    room_types: tuple[str, ...] = ROOM_TYPES
+    scene_indices: tuple[int, ...] | None = None  # None: the train split of `splits`
+    targets: str | tuple[str, ...] = "known"  # "known"/"unseen" (paper lists) or explicit class names
+    splits: Splits = field(default_factory=Splits)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    task: TaskConfig = field(default_factory=lambda: TaskConfig(max_steps=200))  # public code's training cap
+    grid: GridConfig = field(default_factory=GridConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    num_envs: int = 16  # episode slots stepped together per actor (batched inference)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for room in self.room_types:
+            check_room_type(room)
+        if not isinstance(self.targets, str):
+            for name in self.targets:
+                get_class(name)
+        if self.num_envs < 1:
+            raise ValueError(f"experiment.num_envs must be >= 1, got {self.num_envs}")
+
+    def scene_ids(self) -> list[tuple[str, int]]:
+        indices = self.scene_indices if self.scene_indices is not None else tuple(self.splits.indices("train"))
+        return [(room, i) for room in self.room_types for i in indices]
+
+    def target_lists(self) -> str | dict[str, tuple[str, ...]]:
+        """The sampler's target argument: a paper list name, or the same classes in every room."""
+        if isinstance(self.targets, str):
+            return self.targets
+        return {room: tuple(self.targets) for room in self.room_types}
+
+
+@dataclass
+class AgentInputs:
+    """Everything besides the scenes that turns states into model inputs."""
+
+    cosine: np.ndarray | None  # (C, C) class similarities, for the context grid
+    target_vectors: np.ndarray | None  # (C, E) word vectors, for the Baseline's target branch
+    features: dict[str, np.ndarray] | None  # scene name -> (states, D) CNN features
+    feature_dim: int
+    embedding_dim: int
+
+
+def build_scenes(config: ExperimentConfig, scene_ids: list[tuple[str, int]] | None = None) -> list[Scene]:
+    """The scenes, every state observed (from the disk cache when present), with progress."""
+    scenes = [Scene(room, i, config.world) for room, i in (scene_ids or config.scene_ids())]
+    for scene in scenes:
+        if scene.missing_states() and not scene.load_cache():
+            scene.ensure_observed(Progress(scene.num_states, f"rendering {scene.name}", unit="states"))
+    return scenes
+
+
+def load_inputs(config: ExperimentConfig, scenes: list[Scene]) -> AgentInputs:
+    spec = config.model.spec
+    cosine = vectors = features = None
+    feature_dim, embedding_dim = config.model.feature_dim, config.model.embedding_dim
+    if spec.grid or spec.target_embedding:
+        embedding = load_embedding(config.embedding)
+        cosine, vectors = embedding.cosine, embedding.vectors
+        embedding_dim = vectors.shape[1]
+    if spec.features:
+        extractor = FeatureExtractor(config.features)
+        feature_dim = extractor.dim
+        features = {}
+        for scene in scenes:
+            progress = Progress(scene.num_states, f"features {scene.name}", unit="states")
+            features[scene.name] = scene_features(scene, extractor, config.world.cache_dir, progress)
+    return AgentInputs(cosine, vectors, features, feature_dim, embedding_dim)
+
+
+def make_model(config: ExperimentConfig, inputs: AgentInputs) -> nn.Module:
+    torch.manual_seed(config.seed)
+    model_config = replace(config.model, feature_dim=inputs.feature_dim, embedding_dim=inputs.embedding_dim)
+    return build_model(model_config, config.grid)
+
+
+def make_vec(config: ExperimentConfig, inputs: AgentInputs, source, num_envs: int) -> VecSearch:
+    return VecSearch(
+        source, num_envs, config.model.spec, config.grid, inputs.cosine, inputs.target_vectors, inputs.features
+    )
+
+
+def make_sampler(
+    config: ExperimentConfig, scenes: list[Scene], task: TaskConfig | None = None, targets: str | dict | None = None
+) -> EpisodeSampler:
+    return EpisodeSampler(
+        scenes, targets if targets is not None else config.target_lists(), task or config.task, seed=config.seed
+    )

@@ -1,0 +1,157 @@
+"""Many search episodes stepped together, producing batched model inputs (the actor's loop).
+
+This is what an actor runs: K episode slots, each reset with a fresh episode when it ends. It
+turns each state's detected boxes into a context grid for the slot's target, keeps the grid and
+feature stacks, and reports finished episodes. No gymnasium overhead: a step of K slots is K
+array look-ups plus K grid builds (about 10 us each).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ctxnav.context.grid import GridConfig, GridStack, build_grid, target_similarity
+from ctxnav.models.policies import FEATURES, GRID, TARGET, TARGET_ID, ModelSpec
+from ctxnav.perception.detector import Detector, GroundTruthDetector
+from ctxnav.world.task import SearchEpisode
+
+
+@dataclass
+class EpisodeStats:
+    scene: str
+    room_type: str
+    target: str
+    outcome: str
+    steps: int
+    shortest: int
+    spl: float
+    total_reward: float
+
+
+class VecSearch:
+    """K episode slots fed by `source` (e.g. `EpisodeSampler.sample`). When `source` returns
+    None the slot goes idle: its actions are ignored and `active[i]` is False (evaluation over
+    a fixed episode list ends that way)."""
+
+    def __init__(
+        self,
+        source: Callable[[], SearchEpisode | None],
+        num_envs: int,
+        spec: ModelSpec,
+        grid: GridConfig,
+        cosine: np.ndarray | None = None,
+        target_vectors: np.ndarray | None = None,
+        features: dict[str, np.ndarray] | None = None,
+        detector: Detector | None = None,
+    ) -> None:
+        if spec.grid and cosine is None:
+            raise ValueError("a grid policy needs the class cosine table (an embedding)")
+        if spec.features and features is None:
+            raise ValueError("a policy with a visual branch needs per-state CNN features")
+        if spec.target_embedding and target_vectors is None:
+            raise ValueError("the baseline needs target word vectors (an embedding)")
+        self.source = source
+        self.spec = spec
+        self.grid_size = grid.size
+        self.cosine = cosine
+        self.target_vectors = target_vectors
+        self.features = features
+        self.detector = detector or GroundTruthDetector()
+        history = spec.history(grid.history)
+        self.grids = GridStack(num_envs, history, grid.size) if spec.grid else None
+        dim = next(iter(features.values())).shape[1] if spec.features and features else 0
+        self.feature_stack = np.zeros((num_envs, history, dim), np.float32) if spec.features else None
+        self.episodes: list[SearchEpisode | None] = [None] * num_envs
+        self.similarity: list[np.ndarray | None] = [None] * num_envs
+        self.target_ids = np.zeros(num_envs, dtype=np.int64)
+        self.returns = np.zeros(num_envs, np.float64)
+        self.starts = np.ones(num_envs, dtype=bool)
+        self.active = np.ones(num_envs, dtype=bool)
+        for i in range(num_envs):
+            self._new_episode(i)
+
+    @property
+    def num_envs(self) -> int:
+        return len(self.episodes)
+
+    def _grid(self, i: int) -> np.ndarray:
+        ep = self.episodes[i]
+        rc = ep.scene.config.render
+        return build_grid(
+            self.detector.detect(ep.scene, ep.state), self.similarity[i], rc.width, rc.height, self.grid_size
+        )
+
+    def _new_episode(self, i: int) -> None:
+        ep = self.source()
+        self.episodes[i] = ep
+        self.returns[i] = 0.0
+        self.starts[i] = True
+        if ep is None:
+            self.active[i] = False
+            return
+        self.target_ids[i] = ep.target_map.class_id
+        if self.grids is not None:
+            self.similarity[i] = target_similarity(self.cosine, ep.target_map.class_id, self.spec.with_context)
+            self.grids.reset(i, self._grid(i))
+        if self.feature_stack is not None:
+            self.feature_stack[i] = self.features[ep.scene.name][ep.state]
+
+    def _advance(self, i: int) -> None:
+        if self.grids is not None:
+            self.grids.push(i, self._grid(i))
+        if self.feature_stack is not None:
+            ep = self.episodes[i]
+            self.feature_stack[i, :-1] = self.feature_stack[i, 1:]
+            self.feature_stack[i, -1] = self.features[ep.scene.name][ep.state]
+
+    def observe(self) -> dict[str, np.ndarray]:
+        """The current inputs of every slot, (K, ...) arrays (copies)."""
+        ids = self.target_ids.copy()
+        obs = {TARGET_ID: ids}
+        if self.grids is not None:
+            obs[GRID] = self.grids.grids.copy()
+        if self.feature_stack is not None:
+            obs[FEATURES] = self.feature_stack.copy()
+        if self.spec.target_embedding:
+            obs[TARGET] = self.target_vectors[ids].astype(np.float32)
+        return obs
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[EpisodeStats]]:
+        """Apply one action per slot: rewards (K,), dones (K,), and the episodes that ended.
+
+        A slot whose episode ended is reset at once, so the next `observe` shows the new
+        episode's first state and `starts` marks it. Truncation (the step limit) counts as an
+        end for learning too: no value is bootstrapped across it.
+        """
+        rewards = np.zeros(self.num_envs, np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        finished = []
+        for i, action in enumerate(actions):
+            ep = self.episodes[i]
+            if ep is None:
+                continue
+            result = ep.step(int(action))
+            rewards[i] = result.reward
+            self.returns[i] += result.reward
+            self.starts[i] = False
+            if result.outcome is not None:
+                dones[i] = True
+                finished.append(
+                    EpisodeStats(
+                        ep.scene.name,
+                        ep.scene.layout.room_type,
+                        ep.target_map.target,
+                        result.outcome,
+                        ep.steps,
+                        ep.shortest,
+                        ep.spl,
+                        float(self.returns[i]),
+                    )
+                )
+                self._new_episode(i)
+            else:
+                self._advance(i)
+        return rewards, dones, finished

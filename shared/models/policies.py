@@ -1,0 +1,186 @@
+"""The policies, one network for all scenes and targets (the paper's point), selected by name.
+
+| name            | inputs (history: the last 4 frames by default) | paper                        |
+| --------------- | ---------------------------------------------- | ---------------------------- |
+| random          | none                                           | Random                       |
+| baseline        | CNN features + target word embedding           | Baseline (III-B, Fig. 2)     |
+| ours            | context grids + CNN features                   | Ours (IV, Fig. 3)            |
+| ours_grid       | context grids                                  | Ours without the visual branch (fastest) |
+| ours_no_context | as ours, grids hold only the target's boxes    | Ours (w/o context)           |
+| ours_lstm       | one grid + one frame's features, 3 LSTM layers | Ours (LSTM_3layers)          |
+
+Layer sizes follow the public code: context branch Conv(->8, k3) ReLU MaxPool2 Conv(8->16, k5)
+ReLU MaxPool2; visual branch FC(frames*D -> 512) ReLU; target branch FC(E -> 300) ReLU; joint
+FC(-> 512) ReLU FC(512 -> 512) ReLU; policy FC(512 -> 9) and value FC(512 -> 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from ctxnav.context.grid import GridConfig
+from ctxnav.world.navigation import ACTIONS
+
+NUM_ACTIONS = len(ACTIONS)
+# Input names. Every batch carries TARGET_ID (the target's class id), which also gives its shape.
+GRID, FEATURES, TARGET, TARGET_ID = "grid", "features", "target_embedding", "target_id"
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """What a named model needs to be fed."""
+
+    grid: bool  # stacked context grids
+    features: bool  # stacked frozen CNN features of the RGB frames
+    target_embedding: bool  # the target class's word embedding
+    with_context: bool = True  # grids hold similarities of all classes (False: the target only)
+    recurrent: bool = False  # one frame per step and an LSTM instead of a frame stack
+
+    def history(self, frames: int) -> int:
+        """Frames stacked per input: the configured history, or 1 for recurrent models."""
+        return 1 if self.recurrent else frames
+
+
+MODELS: dict[str, ModelSpec] = {
+    "random": ModelSpec(False, False, False),
+    "baseline": ModelSpec(False, True, True),
+    "ours": ModelSpec(True, True, False),
+    "ours_grid": ModelSpec(True, False, False),
+    "ours_no_context": ModelSpec(True, True, False, with_context=False),
+    "ours_lstm": ModelSpec(True, True, False, recurrent=True),
+}
+
+
+def model_spec(name: str) -> ModelSpec:
+    if name not in MODELS:
+        raise ValueError(f"unknown model {name!r}; allowed: {', '.join(MODELS)}")
+    return MODELS[name]
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """A policy by name plus the sizes its inputs come in."""
+
+    name: str = "ours_grid"
+    feature_dim: int = 1280  # CNN feature size per frame (EfficientNet-Lite0; ResNet-50 would be 2048)
+    embedding_dim: int = 300  # target word-embedding size (Baseline only)
+    hidden: int = 512  # joint embedding width (public code)
+    lstm_layers: int = 3  # ours_lstm only (paper: 3 stacked LSTM layers)
+
+    def __post_init__(self) -> None:
+        model_spec(self.name)
+        for field_name in ("feature_dim", "embedding_dim", "hidden", "lstm_layers"):
+            if getattr(self, field_name) < 1:
+                raise ValueError(f"model.{field_name} must be >= 1, got {getattr(self, field_name)}")
+
+    @property
+    def spec(self) -> ModelSpec:
+        return model_spec(self.name)
+
+
+class ContextBranch(nn.Module):
+    """Two convolutions with max pooling over the stacked grids (public code's layout)."""
+
+    def __init__(self, channels: int, size: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(channels, 8, 3), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(8, 16, 5), nn.ReLU(), nn.MaxPool2d(2), nn.Flatten(),
+        )  # fmt: skip
+        with torch.no_grad():
+            self.out_dim = int(self.net(torch.zeros(1, channels, size, size)).shape[1])
+
+    def forward(self, grid: torch.Tensor) -> torch.Tensor:
+        return self.net(grid)
+
+
+class ActorCritic(nn.Module):
+    """Branches for whichever inputs the spec names, a joint embedding, optional LSTM, two heads."""
+
+    def __init__(self, config: ModelConfig, grid: GridConfig) -> None:
+        super().__init__()
+        self.config = config
+        spec = config.spec
+        self.spec = spec
+        frames = spec.history(grid.history)
+        width = 0
+        if spec.grid:
+            self.context = ContextBranch(frames, grid.size)
+            width += self.context.out_dim
+        if spec.features:
+            self.visual = nn.Sequential(nn.Linear(frames * config.feature_dim, 512), nn.ReLU())
+            width += 512
+        if spec.target_embedding:
+            self.semantic = nn.Sequential(nn.Linear(config.embedding_dim, 300), nn.ReLU())
+            width += 300
+        h = config.hidden
+        self.joint = nn.Sequential(nn.Linear(width, h), nn.ReLU())
+        if spec.recurrent:
+            self.lstm = nn.LSTM(h, h, num_layers=config.lstm_layers)
+        else:
+            self.fc = nn.Sequential(nn.Linear(h, h), nn.ReLU())
+        self.policy = nn.Linear(h, NUM_ACTIONS)
+        self.value = nn.Linear(h, 1)
+
+    def embed(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
+        parts = []
+        if self.spec.grid:
+            parts.append(self.context(inputs[GRID]))
+        if self.spec.features:
+            parts.append(self.visual(inputs[FEATURES].flatten(1)))
+        if self.spec.target_embedding:
+            parts.append(self.semantic(inputs[TARGET]))
+        return self.joint(torch.cat(parts, dim=1))
+
+    def initial_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        if not self.spec.recurrent:
+            return None
+        zeros = torch.zeros(self.config.lstm_layers, batch, self.config.hidden)
+        return zeros, zeros.clone()
+
+    def forward(self, inputs: dict[str, torch.Tensor], state=None, starts: torch.Tensor | None = None):
+        """Inputs shaped (T, B, ...) -> logits (T, B, 9), values (T, B), final recurrent state.
+
+        `starts` (T, B) marks the first step of an episode, where the LSTM state is reset.
+        """
+        t, b = inputs[TARGET_ID].shape
+        x = self.embed({k: v.flatten(0, 1) for k, v in inputs.items() if k != TARGET_ID})
+        if self.spec.recurrent:
+            x = x.view(t, b, -1)
+            h, c = state if state is not None else self.initial_state(b)
+            outs = []
+            for i in range(t):
+                if starts is not None:
+                    keep = (~starts[i]).float().view(1, b, 1)
+                    h, c = h * keep, c * keep
+                y, (h, c) = self.lstm(x[i : i + 1], (h, c))
+                outs.append(y[0])
+            x = torch.stack(outs).flatten(0, 1)
+            state = (h, c)
+        else:
+            x = self.fc(x)
+        return self.policy(x).view(t, b, -1), self.value(x).view(t, b), state
+
+
+class RandomPolicy(nn.Module):
+    """Uniform over the 9 actions; no parameters, so nothing to train (paper: about 5% success)."""
+
+    spec = MODELS["random"]
+
+    def __init__(self, config: ModelConfig, grid: GridConfig) -> None:
+        super().__init__()
+        self.config = config
+
+    def initial_state(self, batch: int) -> None:
+        return None
+
+    def forward(self, inputs: dict[str, torch.Tensor], state=None, starts=None):
+        t, b = inputs[TARGET_ID].shape
+        return torch.zeros(t, b, NUM_ACTIONS), torch.zeros(t, b), None
+
+
+def build_model(config: ModelConfig, grid: GridConfig = GridConfig()) -> nn.Module:
+    return RandomPolicy(config, grid) if config.name == "random" else ActorCritic(config, grid)

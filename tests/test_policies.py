@@ -1,0 +1,61 @@
+import pytest
+import torch
+
+from ctxnav.context.grid import GridConfig
+from ctxnav.models.policies import FEATURES, GRID, MODELS, TARGET, TARGET_ID, ModelConfig, build_model
+
+
+def inputs(spec, t=3, b=2, history=4, feature_dim=32, embedding_dim=24):
+    h = spec.history(history)
+    x = {TARGET_ID: torch.zeros(t, b, dtype=torch.int64)}
+    if spec.grid:
+        x[GRID] = torch.rand(t, b, h, 16, 16)
+    if spec.features:
+        x[FEATURES] = torch.rand(t, b, h, feature_dim)
+    if spec.target_embedding:
+        x[TARGET] = torch.rand(t, b, embedding_dim)
+    return x
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_every_model_maps_its_inputs_to_logits_and_values(name):
+    config = ModelConfig(name=name, feature_dim=32, embedding_dim=24)
+    model = build_model(config, GridConfig())
+    logits, values, _ = model(inputs(config.spec), model.initial_state(2))
+    assert logits.shape == (3, 2, 9) and values.shape == (3, 2)
+    assert torch.isfinite(logits).all()
+
+
+def test_grid_policy_has_about_280k_parameters():
+    model = build_model(ModelConfig(name="ours_grid"), GridConfig())
+    n = sum(p.numel() for p in model.parameters())
+    assert 270_000 < n < 290_000
+    assert sum(p.numel() for p in build_model(ModelConfig(name="random")).parameters()) == 0
+
+
+def test_context_branch_matches_the_public_code():
+    model = build_model(ModelConfig(name="ours_grid"), GridConfig())
+    convs = [m for m in model.context.net if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.in_channels, c.out_channels, c.kernel_size) for c in convs] == [(4, 8, (3, 3)), (8, 16, (5, 5))]
+    assert model.context.out_dim == 16
+
+
+def test_lstm_resets_its_state_at_episode_starts():
+    config = ModelConfig(name="ours_lstm", feature_dim=32)
+    model = build_model(config, GridConfig())
+    x = inputs(config.spec, t=4, b=1)
+    h0 = tuple(torch.randn_like(s) for s in model.initial_state(1))
+    starts = torch.tensor([[False], [False], [True], [False]])
+    logits, _, _ = model(x, h0, starts)
+    # the steps from the start on depend only on the inputs from there, not on what came before
+    later, _, _ = model({k: v[2:] for k, v in x.items()}, model.initial_state(1), starts[2:])
+    assert torch.allclose(logits[2:], later, atol=1e-6)
+    fresh, _, _ = model(x, model.initial_state(1), torch.zeros(4, 1, dtype=torch.bool))
+    assert not torch.allclose(logits[:2], fresh[:2])  # before the start, the given state mattered
+
+
+def test_unknown_model_and_bad_sizes_are_named():
+    with pytest.raises(ValueError, match="unknown model 'resnet'; allowed: random, baseline, ours"):
+        ModelConfig(name="resnet")
+    with pytest.raises(ValueError, match="model.hidden"):
+        ModelConfig(hidden=0)
