@@ -120,10 +120,11 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from ctxnav.benchmarks import world
+    from ctxnav.benchmarks import learning, world
 
-    result = world.run(quick=args.quick)
-    print(world.table(result))
+    suite = {"world": world, "learning": learning}[args.suite]
+    result = suite.run(quick=args.quick)
+    print(suite.table(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
         print(f"wrote {args.json}", file=sys.stderr)
@@ -246,7 +247,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_precompute)
 
     p = sub.add_parser("bench", help="benchmarks: print a table, optionally write JSON")
-    p.add_argument("suite", choices=["world"])
+    p.add_argument(
+        "suite",
+        choices=["world", "learning"],
+        help="world: scenes, renders, steps, cache; learning: context grid, policy inference, learner updates",
+    )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
     p.add_argument("--json", help="write the results as JSON here")
     p.set_defaults(func=cmd_bench)

@@ -75,3 +75,62 @@ def test_precompute_fills_the_cache(tmp_path):
     assert "1 scenes" in out.stdout and "1 rendered" in out.stdout
     assert "precompute:" in out.stderr and "ETA" in out.stderr  # progress line
     assert len(list(tmp_path.glob("bathroom_005-*.npz"))) == 1
+
+
+def _train(tmp_path, model, frames):
+    run = tmp_path / model
+    out = ctxnav(
+        "train",
+        "--local",
+        "--model",
+        model,
+        "--rooms",
+        "bathroom",
+        "--indices",
+        "1",
+        "--targets",
+        "Sink,LightSwitch",
+        "--frames",
+        str(frames),
+        "--width",
+        "96",
+        "--height",
+        "72",
+        "--cache-dir",
+        str(tmp_path / "cache"),
+        "--run-dir",
+        str(run),
+        "--eval-episodes",
+        "3",
+        "--log-interval",
+        "0",
+    )
+    return run, out
+
+
+def test_train_local_writes_curve_model_and_evaluation(tmp_path):
+    import torch
+
+    run, out = _train(tmp_path, "ours_grid", 4000)
+    assert "frames " in out.stderr and " fps | episodes " in out.stderr  # the progress line
+    assert "final evaluation (6 episodes" in out.stdout
+    curve = [json.loads(line) for line in (run / "curve.jsonl").read_text().splitlines()]
+    assert curve[-1]["frames"] >= 4000 and {"success", "spl", "fps", "loss", "entropy"} <= set(curve[-1])
+    final = json.loads((run / "final_eval.json").read_text())
+    assert final["overall"]["episodes"] == 6 and set(final["rooms"]) == {"bathroom"}
+    state = torch.load(run / "model.pt", weights_only=True)
+    assert "policy.weight" in state and json.loads((run / "config.json").read_text())["model"]["name"] == "ours_grid"
+
+
+def test_train_local_with_the_visual_branch_uses_cnn_features(tmp_path):
+    run, out = _train(tmp_path, "ours", 400)
+    assert "features bathroom_001" in out.stderr  # features computed once per state, with progress
+    assert list((tmp_path / "cache").glob("bathroom_001-features-*.npz"))
+    assert json.loads((run / "final_eval.json").read_text())["overall"]["episodes"] == 6
+
+
+def test_train_rejects_unknown_names():
+    out = ctxnav("train", "--local", "--model", "resnet", "--cache-dir", "none", check=False)
+    assert out.returncode == 2 and "unknown model 'resnet'" in out.stderr
+    out = ctxnav("train", "--local", "--targets", "Spaceship", "--cache-dir", "none", check=False)
+    assert out.returncode == 2 and "unknown object class 'Spaceship'" in out.stderr

@@ -129,3 +129,26 @@ def test_a_few_hundred_updates_beat_random(bathroom):
     trained = score(model)
     assert trained["success"] > random_score["success"] + 0.25, (trained, random_score)
     assert trained["spl"] > random_score["spl"]
+
+
+def test_measured_random_matches_its_exact_success_rate(bathroom):
+    """Random's measured success sits at the level the state graph predicts for it."""
+    from ctxnav.learning.evaluate import random_policy_success
+
+    task = TaskConfig(max_steps=300)
+    sampler = EpisodeSampler([bathroom], {"bathroom": ("LightSwitch",)}, task, seed=0)
+    _, tmap, starts = sampler.tasks[0]
+    expected = random_policy_success(tmap, bathroom.graph.transitions, starts, task.max_steps)
+    episodes = sampler.fixed_episodes(800, seed=2)
+    spec = ModelConfig(name="random").spec
+    stats = run_episodes(
+        build_model(ModelConfig(name="random")),
+        episodes,
+        lambda src, n: VecSearch(src, n, spec, GridConfig()),
+        num_envs=32,
+        seed=0,
+    )
+    measured = summarize(stats)["overall"]["success"]
+    # starts are drawn with replacement from the valid ones, so the mean over starts is the target
+    se = np.sqrt(expected * (1 - expected) / len(episodes))
+    assert 0.0 < expected < 0.5 and abs(measured - expected) < 4 * se + 0.01, (measured, expected)

@@ -2,19 +2,11 @@ import pytest
 import torch
 
 from ctxnav.context.grid import GridConfig
-from ctxnav.models.policies import FEATURES, GRID, MODELS, TARGET, TARGET_ID, ModelConfig, build_model
+from ctxnav.models.policies import MODELS, ModelConfig, build_model, example_inputs
 
 
-def inputs(spec, t=3, b=2, history=4, feature_dim=32, embedding_dim=24):
-    h = spec.history(history)
-    x = {TARGET_ID: torch.zeros(t, b, dtype=torch.int64)}
-    if spec.grid:
-        x[GRID] = torch.rand(t, b, h, 16, 16)
-    if spec.features:
-        x[FEATURES] = torch.rand(t, b, h, feature_dim)
-    if spec.target_embedding:
-        x[TARGET] = torch.rand(t, b, embedding_dim)
-    return x
+def inputs(spec, t=3, b=2):
+    return example_inputs(spec, t, b, feature_dim=32, embedding_dim=24)
 
 
 @pytest.mark.parametrize("name", list(MODELS))

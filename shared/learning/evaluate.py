@@ -16,7 +16,8 @@ from torch import nn
 
 from ctxnav.learning.collect import to_tensors
 from ctxnav.learning.vec_env import EpisodeStats, VecSearch
-from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS, SearchEpisode
+from ctxnav.world.navigation import DONE
+from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS, SearchEpisode, TargetMap
 
 
 @torch.inference_mode()
@@ -62,3 +63,19 @@ def summarize(stats: list[EpisodeStats]) -> dict:
         "overall": measures(stats) if stats else {"episodes": 0},
         "rooms": {room: measures(group) for room, group in sorted(by_room.items())},
     }
+
+
+def random_policy_success(target_map: TargetMap, transitions: np.ndarray, starts: np.ndarray, max_steps: int) -> float:
+    """The exact success rate of the uniform random policy over `starts`, within `max_steps`.
+
+    p_k(s) = [s visible] / 9 + sum over the 8 moves of p_{k-1}(next(s, move)) / 9, with p_0 = 0:
+    Done succeeds only where the target is visible and ends the episode elsewhere. This is the
+    level a measured Random should sit near (the paper's AI2-THOR rooms gave it about 5%).
+    """
+    n_actions = transitions.shape[1]
+    moves = transitions[:, [a for a in range(n_actions) if a != DONE]]
+    p = np.zeros(len(transitions))
+    visible = target_map.visible.astype(np.float64)
+    for _ in range(max_steps):
+        p = (visible + p[moves].sum(axis=1)) / n_actions
+    return float(p[starts].mean())

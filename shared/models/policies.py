@@ -182,5 +182,20 @@ class RandomPolicy(nn.Module):
         return torch.zeros(t, b, NUM_ACTIONS), torch.zeros(t, b), None
 
 
+def example_inputs(
+    spec: ModelSpec, t: int, b: int, history: int = 4, feature_dim: int = 1280, embedding_dim: int = 300
+) -> dict[str, torch.Tensor]:
+    """Random inputs of the right shapes for a model (T steps of B episodes): for tests and benchmarks."""
+    h = spec.history(history)
+    x = {TARGET_ID: torch.zeros(t, b, dtype=torch.int64)}
+    if spec.grid:
+        x[GRID] = torch.rand(t, b, h, 16, 16)
+    if spec.features:
+        x[FEATURES] = torch.rand(t, b, h, feature_dim)
+    if spec.target_embedding:
+        x[TARGET] = torch.rand(t, b, embedding_dim)
+    return x
+
+
 def build_model(config: ModelConfig, grid: GridConfig = GridConfig()) -> nn.Module:
     return RandomPolicy(config, grid) if config.name == "random" else ActorCritic(config, grid)

@@ -1,0 +1,118 @@
+"""`ctxnav bench learning`: context-grid build cost, policy inference and learner update speed."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from ctxnav.context.grid import GridConfig, build_grid, target_similarity
+from ctxnav.learning.learner import Learner, LearnerConfig
+from ctxnav.learning.rollout import Rollout
+from ctxnav.models.policies import MODELS, ModelConfig, build_model, example_inputs
+from ctxnav.world.cache import default_cache_dir
+from ctxnav.world.classes import CLASS_INDEX
+from ctxnav.world.render import RenderConfig
+from ctxnav.world.scene import Scene, WorldConfig
+
+
+def bench_grid(world: WorldConfig, repeats: int = 2000) -> dict:
+    """Median build time of one grid from a real view with many boxes (kitchen 0, the busiest states)."""
+    scene = Scene("kitchen", 0, world)
+    scene.ensure_observed()
+    counts = np.array([len(scene.boxes(s)) for s in range(scene.num_states)])
+    busy = np.argsort(-counts)[:50]
+    rng = np.random.default_rng(0)
+    sim = target_similarity(rng.uniform(-1, 1, (len(CLASS_INDEX),) * 2).astype(np.float32), CLASS_INDEX["Toaster"])
+    rc = world.render
+    out = np.zeros((16, 16), np.float32)
+    times = []
+    for i in range(repeats):
+        boxes = scene.boxes(int(busy[i % len(busy)]))
+        t0 = time.perf_counter()
+        build_grid(boxes, sim, rc.width, rc.height, 16, out)
+        times.append(time.perf_counter() - t0)
+    return {
+        "scene": scene.name,
+        "boxes_median": float(np.median(counts[busy])),
+        "boxes_max": int(counts.max()),
+        "boxes_mean_all_states": float(counts.mean()),
+        "grid_us": statistics.median(times) * 1e6,
+    }
+
+
+def bench_models(batch: int = 16, repeats: int = 200) -> list[dict]:
+    """Per model: parameters, inference of one batch (acting), and one learner update (T=5 x batch)."""
+    torch.set_num_threads(1)
+    rows = []
+    for name in MODELS:
+        if name == "random":
+            continue
+        model = build_model(ModelConfig(name=name), GridConfig())
+        spec = model.spec
+        x = example_inputs(spec, 1, batch)
+        state = model.initial_state(batch)
+        with torch.inference_mode():
+            for _ in range(10):
+                model(x, state)
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                model(x, state)
+            infer = (time.perf_counter() - t0) / repeats
+        t_len = 5
+        obs = {k: v.numpy() for k, v in example_inputs(spec, t_len + 1, batch).items()}
+        rollout = Rollout(
+            obs,
+            np.zeros((t_len, batch), np.int64),
+            np.zeros((t_len, batch), np.float32),
+            np.zeros((t_len, batch), bool),
+            np.full((t_len, batch), -2.2, np.float32),
+            np.zeros((t_len + 1, batch), bool),
+            0,
+            tuple(s.numpy() for s in state) if state is not None else None,
+        )
+        learner = Learner(model, LearnerConfig())
+        n = max(10, repeats // 10)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            learner.update(rollout)
+        update = (time.perf_counter() - t0) / n
+        rows.append(
+            {
+                "model": name,
+                "parameters": sum(p.numel() for p in model.parameters()),
+                "infer_batch": batch,
+                "infer_ms": infer * 1e3,
+                "update_ms": update * 1e3,
+                "update_samples_per_s": t_len * batch / update,
+            }
+        )
+    return rows
+
+
+def run(quick: bool = False) -> dict:
+    world = WorldConfig(
+        render=RenderConfig(width=200, height=150) if quick else RenderConfig(), cache_dir=str(default_cache_dir())
+    )
+    return {
+        "grid": bench_grid(world, repeats=200 if quick else 2000),
+        "models": bench_models(repeats=20 if quick else 200),
+    }
+
+
+def table(result: dict) -> str:
+    g = result["grid"]
+    lines = [
+        f"context grid from {g['scene']} views (median {g['boxes_median']:.0f} boxes, max {g['boxes_max']};"
+        f" all states average {g['boxes_mean_all_states']:.1f}): {g['grid_us']:.1f} us per grid (median)",
+        "",
+        f"{'model':<16} {'params':>9} {'infer ms (b=16)':>16} {'update ms (5x16)':>17} {'samples/s':>10}",
+    ]
+    for r in result["models"]:
+        lines.append(
+            f"{r['model']:<16} {r['parameters']:>9} {r['infer_ms']:>16.2f} {r['update_ms']:>17.2f}"
+            f" {r['update_samples_per_s']:>10.0f}"
+        )
+    return "\n".join(lines)

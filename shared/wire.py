@@ -1,0 +1,554 @@
+"""Every Zenoh key expression and message schema of a run, in one module.
+
+Key expressions, all under `ctxnav/<run>/` (`Keys(run)` builds them):
+
+| key                                 | written by                      | read by                     | message    |
+| ----------------------------------- | ------------------------------- | --------------------------- | ---------- |
+| ctxnav/<run>/rollouts/<actor_id>    | each actor (BLOCK publisher)    | learner, subscribed to `*`  | rollout    |
+| ctxnav/<run>/weights                | learner after updates (BLOCK)   | actors, evaluator           | weights    |
+| ctxnav/<run>/query/weights          | learner's queryable             | late joiners, `fetch(...)`  | weights    |
+| ctxnav/<run>/query/config           | learner's queryable (run owner) | actors, evaluator at start  | config     |
+| ctxnav/<run>/alive/actor/<actor_id> | each actor's liveliness token   | learner, liveliness on `*`  | (none)     |
+| ctxnav/<run>/evaluation             | evaluator                       | learner, dashboards         | evaluation |
+
+Messages are msgpack maps `{"kind": str, "schema": int, ...}`; numpy arrays travel as
+`{"dtype": name, "shape": [...], "data": bytes}` (little-endian, C order) with only the dtypes in
+`DTYPES`. Nothing is ever unpickled: msgpack is unpacked with `raw=False, strict_map_key=True`
+and extension types are refused (msgpack's own Timestamp aside: plain data that fits no field),
+so a message is only ever maps, lists, strings, numbers and bytes.
+
+| kind       | fields                                                                                 |
+| ---------- | -------------------------------------------------------------------------------------- |
+| rollout    | actor_id, policy_version, frames (T*B), observations {name: array}, actions, rewards,  |
+|            | dones, behaviour_logp, starts, initial_state (null or [h, c]), episodes [EpisodeStats] |
+| weights    | version, model (ModelConfig as plain data), state {name: float32 array}                |
+| config     | config (ExperimentConfig as plain data)                                                |
+| evaluation | version, frames, split, results (nested map of numbers and strings)                    |
+
+Decoders check the size first (before unpacking, `DEFAULT_LIMITS` or `max_bytes`), then kind,
+schema version, every field's type, arrays (dtype, shape, byte length) and that every float is
+finite. Anything wrong is a `WireError` whose `reason` is one of `REASONS`: a service catches it
+in its receive path, calls `DropCounter.drop(kind, error)` and carries on.
+
+Sessions: there is no zenohd on PyPI, and none is needed. One Python session (the learner's)
+listens on a known TCP endpoint and is the rendezvous point; the others connect to it. Peers do
+not forward messages for one another: data only flows over a direct link. A service that only
+talks to the rendezvous session needs no listener; for any other pair (evaluator -> dashboard,
+say) both also listen, on `tcp/<own address>:0` (any free port): gossip through the rendezvous
+point spreads those endpoints and the peers link up directly. Multicast scouting is off, so runs
+on one network never find each other by accident. Opening a session whose connect endpoint is
+not up yet does not fail; it keeps retrying, so services may start in any order.
+
+Zenoh runs callbacks on its own threads: they must not block or do heavy work. Hand the raw
+payload to a bounded queue and decode on the consumer's thread:
+
+    inbox: queue.Queue[bytes] = queue.Queue(maxsize=64)
+
+    def on_rollout(sample: zenoh.Sample) -> None:
+        try:
+            inbox.put_nowait(sample.payload.to_bytes())
+        except queue.Full:
+            drops.drop(ROLLOUT, WireError("backlog", "rollout inbox is full"))
+
+    session.declare_subscriber(keys.rollouts_wildcard, on_rollout)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+import threading
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, NoReturn
+
+import msgpack
+import numpy as np
+import torch
+import zenoh
+
+from ctxnav.config import from_dict, to_dict
+from ctxnav.learning.experiment import ExperimentConfig
+from ctxnav.learning.rollout import Rollout
+from ctxnav.learning.vec_env import EpisodeStats
+from ctxnav.models.policies import ModelConfig
+from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
+
+log = logging.getLogger(__name__)
+
+SCHEMA = 1  # bump when any message layout changes; a peer on another schema is dropped, never guessed at
+ROLLOUT, WEIGHTS, CONFIG, EVALUATION = "rollout", "weights", "config", "evaluation"
+MiB = 1 << 20
+DEFAULT_LIMITS: Mapping[str, int] = MappingProxyType(
+    {ROLLOUT: 64 * MiB, WEIGHTS: 256 * MiB, CONFIG: MiB, EVALUATION: MiB}
+)
+DTYPES = frozenset({"bool", "uint8", "int32", "int64", "float16", "float32", "float64"})
+MAX_DIMS = 8
+REASONS = frozenset(
+    {"oversized", "malformed", "wrong_kind", "wrong_schema", "bad_field", "non_finite", "invalid_rollout", "backlog"}
+)
+OUTCOMES = (SUCCESS, DONE_FAILURE, LOST_FAILURE)
+EPISODE_FIELDS = {  # EpisodeStats field -> its type on the wire
+    "scene": str,
+    "room_type": str,
+    "target": str,
+    "outcome": str,
+    "steps": int,
+    "shortest": int,
+    "spl": float,
+    "total_reward": float,
+}
+_NAME = re.compile(r"[A-Za-z0-9_-]+")
+
+
+class WireError(ValueError):
+    """A message that cannot be used; `reason` (one of REASONS) is what services count."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        if reason not in REASONS:
+            raise ValueError(f"unknown wire error reason {reason!r}; allowed: {', '.join(sorted(REASONS))}")
+        super().__init__(message)
+        self.reason = reason
+
+
+def check_name(what: str, name: str) -> str:
+    """Run names and ids become key expression chunks: letters, digits, '-' and '_' only."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise ValueError(f"{what} must be letters, digits, '-' or '_' (at least one), got {name!r}")
+    return name
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key expressions of one run (see the table in the module docstring)."""
+
+    run: str
+
+    def __post_init__(self) -> None:
+        check_name("run name", self.run)
+
+    @property
+    def prefix(self) -> str:
+        return f"ctxnav/{self.run}"
+
+    def rollouts(self, actor_id: str) -> str:
+        return f"{self.prefix}/rollouts/{check_name('actor id', actor_id)}"
+
+    @property
+    def rollouts_wildcard(self) -> str:
+        return f"{self.prefix}/rollouts/*"
+
+    @property
+    def weights(self) -> str:
+        return f"{self.prefix}/weights"
+
+    @property
+    def weights_query(self) -> str:
+        return f"{self.prefix}/query/weights"
+
+    @property
+    def config_query(self) -> str:
+        return f"{self.prefix}/query/config"
+
+    def actor_alive(self, actor_id: str) -> str:
+        return f"{self.prefix}/alive/actor/{check_name('actor id', actor_id)}"
+
+    @property
+    def actor_alive_wildcard(self) -> str:
+        return f"{self.prefix}/alive/actor/*"
+
+    @property
+    def evaluation(self) -> str:
+        return f"{self.prefix}/evaluation"
+
+
+class DropCounter:
+    """Counts dropped messages per (kind, reason), for services to export as metrics.
+
+    The first drop of each (kind, reason) logs a warning, later ones only at debug level, so a
+    peer that sends garbage in a loop cannot flood the log. Safe to call from Zenoh threads.
+    """
+
+    def __init__(self, logger: logging.Logger = log) -> None:
+        self._log = logger
+        self._counts: Counter[tuple[str, str]] = Counter()
+        self._lock = threading.Lock()
+
+    def drop(self, kind: str, error: WireError) -> None:
+        key = (kind, error.reason)
+        with self._lock:
+            self._counts[key] += 1
+            first = self._counts[key] == 1
+        if first:
+            self._log.warning("dropped a %s message (%s): %s (more of these: debug log)", kind, error.reason, error)
+        else:
+            self._log.debug("dropped a %s message (%s): %s", kind, error.reason, error)
+
+    def counts(self) -> dict[tuple[str, str], int]:
+        with self._lock:
+            return dict(self._counts)
+
+
+# ---- messages -------------------------------------------------------------------------------
+
+
+@dataclass
+class RolloutMessage:
+    actor_id: str
+    rollout: Rollout
+    episodes: list[EpisodeStats]
+
+
+@dataclass
+class WeightsMessage:
+    version: int
+    model: dict  # ModelConfig as plain data (checked to build one)
+    state: dict[str, np.ndarray]  # float32, as `model.state_dict()` names them
+
+
+@dataclass
+class EvaluationMessage:
+    version: int
+    frames: int
+    split: str
+    results: dict
+
+
+def encode_rollout(actor_id: str, rollout: Rollout, episodes: Sequence[EpisodeStats] = ()) -> bytes:
+    """Validates first, so a broken actor fails where the bug is rather than at the learner."""
+    check_name("actor id", actor_id)
+    rollout.validate()
+    state = rollout.initial_state
+    return _pack(
+        ROLLOUT,
+        actor_id=actor_id,
+        policy_version=int(rollout.policy_version),
+        frames=int(rollout.frames),
+        observations={name: _encode_array(arr) for name, arr in rollout.observations.items()},
+        actions=_encode_array(rollout.actions),
+        rewards=_encode_array(rollout.rewards),
+        dones=_encode_array(rollout.dones),
+        behaviour_logp=_encode_array(rollout.behaviour_logp),
+        starts=_encode_array(rollout.starts),
+        initial_state=None if state is None else [_encode_array(state[0]), _encode_array(state[1])],
+        episodes=[{name: cast(getattr(ep, name)) for name, cast in EPISODE_FIELDS.items()} for ep in episodes],
+    )
+
+
+def decode_rollout(payload: bytes | zenoh.ZBytes, max_bytes: int | None = None) -> RolloutMessage:
+    """The rollout (validated), who sent it and the episodes that ended in it."""
+    f = _open(payload, ROLLOUT, max_bytes)
+    actor_id = f.text("actor_id")
+    if not _NAME.fullmatch(actor_id):
+        f.fail("actor_id", "letters, digits, '-' or '_'", actor_id)
+    rollout = Rollout(
+        observations=f.arrays("observations"),
+        actions=f.array("actions"),
+        rewards=f.array("rewards"),
+        dones=f.array("dones"),
+        behaviour_logp=f.array("behaviour_logp"),
+        starts=f.array("starts"),
+        policy_version=f.integer("policy_version"),
+        initial_state=_decode_initial_state(f),
+    )
+    try:
+        rollout.validate()
+    except ValueError as error:
+        raise WireError("invalid_rollout", f"rollout from {actor_id!r}: {error}") from error
+    _check_initial_state(rollout)
+    if f.integer("frames") != rollout.frames:
+        f.fail("frames", f"T * B = {rollout.frames}", f.data["frames"])
+    episodes = [_decode_episode(f.nested("episodes", i, item)) for i, item in enumerate(f.items("episodes"))]
+    return RolloutMessage(actor_id, rollout, episodes)
+
+
+def encode_weight_arrays(version: int, model: Mapping, state: Mapping[str, np.ndarray]) -> bytes:
+    """The numpy core of `encode_weights`: `model` is plain data, `state` float32 arrays."""
+    for name, arr in state.items():
+        if arr.dtype != np.float32:
+            raise WireError("bad_field", f"weights.state[{name!r}] must be float32, got {arr.dtype}")
+    return _pack(WEIGHTS, version=version, model=dict(model), state={k: _encode_array(v) for k, v in state.items()})
+
+
+def decode_weight_arrays(payload: bytes | zenoh.ZBytes, max_bytes: int | None = None) -> WeightsMessage:
+    f = _open(payload, WEIGHTS, max_bytes)
+    version = f.integer("version")
+    model = f.table("model")
+    try:
+        model = to_dict(from_dict(ModelConfig, model))
+    except ValueError as error:
+        raise WireError("bad_field", f"weights.model: {error}") from error
+    state = f.arrays("state")
+    for name, arr in state.items():
+        if arr.dtype != np.float32:
+            f.fail(f"state[{name!r}]", "a float32 array", arr.dtype.name)
+    return WeightsMessage(version, model, state)
+
+
+def encode_weights(version: int, model_config: ModelConfig, state_dict: Mapping[str, torch.Tensor]) -> bytes:
+    """A model's weights (`model.state_dict()`) and the config that builds the model."""
+    arrays = {name: tensor.detach().cpu().numpy() for name, tensor in state_dict.items()}
+    return encode_weight_arrays(version, to_dict(model_config), arrays)
+
+
+def decode_weights(
+    payload: bytes | zenoh.ZBytes, max_bytes: int | None = None
+) -> tuple[int, dict, dict[str, torch.Tensor]]:
+    """(version, model config as plain data, state dict ready for `model.load_state_dict`)."""
+    message = decode_weight_arrays(payload, max_bytes)
+    return message.version, message.model, {name: torch.from_numpy(arr) for name, arr in message.state.items()}
+
+
+def encode_config(config: ExperimentConfig) -> bytes:
+    return _pack(CONFIG, config=to_dict(config))
+
+
+def decode_config(payload: bytes | zenoh.ZBytes, max_bytes: int | None = None) -> ExperimentConfig:
+    f = _open(payload, CONFIG, max_bytes)
+    data = f.table("config")
+    try:
+        return from_dict(ExperimentConfig, data)
+    except ValueError as error:
+        raise WireError("bad_field", f"config: {error}") from error
+
+
+def encode_evaluation(version: int, frames: int, split: str, results: Mapping) -> bytes:
+    return _pack(EVALUATION, version=version, frames=frames, split=split, results=dict(results))
+
+
+def decode_evaluation(payload: bytes | zenoh.ZBytes, max_bytes: int | None = None) -> EvaluationMessage:
+    f = _open(payload, EVALUATION, max_bytes)
+    message = EvaluationMessage(f.integer("version"), f.integer("frames"), f.text("split"), f.table("results"))
+    _check_results(message.results, "evaluation.results")
+    return message
+
+
+# ---- decoding helpers -----------------------------------------------------------------------
+
+
+def _pack(kind: str, **fields: Any) -> bytes:
+    return msgpack.packb({"kind": kind, "schema": SCHEMA, **fields}, use_bin_type=True)
+
+
+def _refuse_ext(code: int, data: bytes) -> NoReturn:
+    raise ValueError(f"msgpack extension type {code} is not used on this wire")
+
+
+def _open(payload: bytes | zenoh.ZBytes, kind: str, max_bytes: int | None) -> _Fields:
+    """Size check, unpack, and the envelope (map, kind, schema) of a `kind` message."""
+    limit = DEFAULT_LIMITS[kind] if max_bytes is None else max_bytes
+    size = len(payload) if isinstance(payload, zenoh.ZBytes) else memoryview(payload).nbytes
+    if size > limit:
+        raise WireError("oversized", f"{kind} message of {size} bytes is over the limit of {limit} bytes")
+    if isinstance(payload, zenoh.ZBytes):
+        payload = payload.to_bytes()
+    try:
+        message = msgpack.unpackb(payload, raw=False, strict_map_key=True, ext_hook=_refuse_ext)
+    except (ValueError, msgpack.UnpackException) as error:
+        raise WireError("malformed", f"{kind} message is not valid msgpack: {error}") from error
+    if not isinstance(message, dict):
+        raise WireError("malformed", f"{kind} message must be a map, got {_brief(message)}")
+    if message.get("kind") != kind:
+        raise WireError("wrong_kind", f"expected a {kind} message, got kind {_brief(message.get('kind'))}")
+    schema = message.get("schema")
+    if type(schema) is not int or schema != SCHEMA:
+        raise WireError("wrong_schema", f"{kind} message has schema {_brief(schema)}; this side speaks {SCHEMA}")
+    return _Fields(kind, message)
+
+
+class _Fields:
+    """Typed reads from one decoded map; each failure is a WireError naming the field's path."""
+
+    def __init__(self, where: str, data: dict) -> None:
+        self.where = where
+        self.data = data
+
+    def path(self, name: str) -> str:
+        return f"{self.where}.{name}"
+
+    def fail(self, name: str, expected: str, value: Any, reason: str = "bad_field") -> NoReturn:
+        raise WireError(reason, f"{self.path(name)} must be {expected}, got {_brief(value)}")
+
+    def get(self, name: str) -> Any:
+        if name not in self.data:
+            raise WireError("bad_field", f"{self.path(name)} is missing")
+        return self.data[name]
+
+    def integer(self, name: str, minimum: int = 0) -> int:
+        value = self.get(name)
+        if type(value) is not int or value < minimum:
+            self.fail(name, f"an integer >= {minimum}", value)
+        return value
+
+    def number(self, name: str) -> float:
+        value = self.get(name)
+        if type(value) not in (int, float):
+            self.fail(name, "a number", value)
+        if not math.isfinite(value):
+            self.fail(name, "finite", value, "non_finite")
+        return float(value)
+
+    def text(self, name: str) -> str:
+        value = self.get(name)
+        if not isinstance(value, str) or not value:
+            self.fail(name, "a non-empty string", value)
+        return value
+
+    def table(self, name: str) -> dict:
+        value = self.get(name)
+        if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+            self.fail(name, "a map with string keys", value)
+        return value
+
+    def items(self, name: str) -> list:
+        value = self.get(name)
+        if not isinstance(value, list):
+            self.fail(name, "a list", value)
+        return value
+
+    def nested(self, name: str, index: int, value: Any) -> _Fields:
+        where = f"{name}[{index}]"
+        if not isinstance(value, dict):
+            self.fail(where, "a map", value)
+        return _Fields(self.path(where), value)
+
+    def array(self, name: str) -> np.ndarray:
+        return _decode_array(self.get(name), self.path(name))
+
+    def arrays(self, name: str) -> dict[str, np.ndarray]:
+        return {key: _decode_array(value, self.path(f"{name}[{key!r}]")) for key, value in self.table(name).items()}
+
+
+def _encode_array(arr: np.ndarray) -> dict:
+    arr = np.asarray(arr)
+    if arr.dtype.name not in DTYPES:
+        raise WireError("bad_field", f"arrays on the wire must be one of {', '.join(sorted(DTYPES))}, got {arr.dtype}")
+    data = arr.astype(arr.dtype.newbyteorder("<"), copy=False).tobytes()
+    return {"dtype": arr.dtype.name, "shape": list(arr.shape), "data": data}
+
+
+def _decode_array(value: Any, path: str) -> np.ndarray:
+    """A writable native-order copy, so consumers (torch.from_numpy) can use it as is."""
+    if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
+        raise WireError("bad_field", f"{path} must be an array map {{dtype, shape, data}}, got {_brief(value)}")
+    dtype, shape, data = value["dtype"], value["shape"], value["data"]
+    if not isinstance(dtype, str) or dtype not in DTYPES:
+        raise WireError("bad_field", f"{path}.dtype must be one of {', '.join(sorted(DTYPES))}, got {_brief(dtype)}")
+    if not (isinstance(shape, list) and len(shape) <= MAX_DIMS and all(type(n) is int and n >= 0 for n in shape)):
+        raise WireError("bad_field", f"{path}.shape must be at most {MAX_DIMS} sizes >= 0, got {_brief(shape)}")
+    wire_dtype = np.dtype(dtype).newbyteorder("<")
+    expected = math.prod(shape) * wire_dtype.itemsize
+    if not isinstance(data, bytes) or len(data) != expected:
+        raise WireError("bad_field", f"{path}.data must be {expected} bytes for {dtype} {shape}, got {_brief(data)}")
+    if dtype == "bool" and np.frombuffer(data, np.uint8).max(initial=0) > 1:
+        raise WireError("bad_field", f"{path} holds bool bytes other than 0 and 1")
+    arr = np.frombuffer(data, wire_dtype).reshape(shape).astype(np.dtype(dtype))
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise WireError("non_finite", f"{path} holds non-finite values")
+    return arr
+
+
+def _decode_initial_state(f: _Fields) -> tuple[np.ndarray, np.ndarray] | None:
+    value = f.get("initial_state")
+    if value is None:
+        return None
+    if not isinstance(value, list) or len(value) != 2:
+        f.fail("initial_state", "null or a list of two arrays [h, c]", value)
+    return _decode_array(value[0], f.path("initial_state[0]")), _decode_array(value[1], f.path("initial_state[1]"))
+
+
+def _check_initial_state(rollout: Rollout) -> None:
+    """The LSTM state (layers, B, hidden), which `Rollout.validate` leaves to its producer."""
+    if rollout.initial_state is None:
+        return
+    h, c = rollout.initial_state
+    same = h.dtype == c.dtype == np.float32 and h.shape == c.shape
+    if not (same and h.ndim == 3 and h.shape[1] == rollout.batch):
+        raise WireError(
+            "invalid_rollout",
+            f"rollout.initial_state must be two float32 (layers, {rollout.batch}, hidden) arrays, "
+            f"got {h.dtype} {h.shape} and {c.dtype} {c.shape}",
+        )
+
+
+def _decode_episode(f: _Fields) -> EpisodeStats:
+    readers = {str: f.text, int: f.integer, float: f.number}
+    values = {name: readers[kind](name) for name, kind in EPISODE_FIELDS.items()}
+    if values["outcome"] not in OUTCOMES:
+        f.fail("outcome", f"one of {', '.join(OUTCOMES)}", values["outcome"])
+    if not 0.0 <= values["spl"] <= 1.0:
+        f.fail("spl", "in [0, 1]", values["spl"])
+    return EpisodeStats(**values)
+
+
+def _check_results(value: dict, path: str) -> None:
+    """Evaluation results: maps with string keys down to finite numbers and strings."""
+    for key, item in value.items():
+        where = f"{path}.{key}"
+        if not isinstance(key, str):
+            raise WireError("bad_field", f"{path} keys must be strings, got {_brief(key)}")
+        if isinstance(item, dict):
+            _check_results(item, where)
+        elif type(item) is float and not math.isfinite(item):
+            raise WireError("non_finite", f"{where} must be finite, got {item!r}")
+        elif type(item) not in (int, float, str):
+            raise WireError("bad_field", f"{where} must be a number, a string or a map, got {_brief(item)}")
+
+
+def _brief(value: Any) -> str:
+    """A short description for error messages: never the repr of a 64 MiB payload."""
+    if isinstance(value, (bytes, bytearray)):
+        return f"{len(value)} bytes"
+    if isinstance(value, (dict, list)):
+        return f"a {type(value).__name__} of {len(value)} items"
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+# ---- Zenoh ------------------------------------------------------------------------------------
+
+
+def session_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+    """Peer mode, multicast scouting off, exactly the given endpoints (e.g. "tcp/127.0.0.1:7447")."""
+    for name, endpoints in (("listen", listen), ("connect", connect)):
+        if isinstance(endpoints, str):
+            raise TypeError(f"{name} must be a list of endpoints, got the string {endpoints!r}")
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return config
+
+
+def open_session(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Session:
+    """A peer session. Give the rendezvous service `listen` and the others `connect` (plus
+    `listen=["tcp/<own address>:0"]` where they talk to each other, see the module docstring).
+    Close it when done: that undeclares everything it declared."""
+    return zenoh.open(session_config(listen, connect))
+
+
+def declare_publisher(session: zenoh.Session, key: str, reliable_block: bool = True) -> zenoh.Publisher:
+    """Rollouts and weights need `reliable_block`: Zenoh fragments large messages and, with the
+    default congestion control (DROP), one fragment dropped on a full queue loses the whole
+    message. BLOCK makes the sender wait instead. Publishers are reliable by default either way."""
+    congestion = zenoh.CongestionControl.BLOCK if reliable_block else zenoh.CongestionControl.DROP
+    return session.declare_publisher(key, congestion_control=congestion)
+
+
+def fetch(session: zenoh.Session, key: str, timeout: float = 5.0) -> bytes | None:
+    """The first successful reply to a query on `key`, or None (no queryable yet, or timeout).
+
+    A reply travels with the query's QoS (zenoh ignores `Query.reply(congestion_control=...)`),
+    so the query asks for BLOCK: weights are large and fragmented, like rollouts. Queryables
+    simply answer `query.reply(query.key_expr, payload)`. Blocks up to `timeout` seconds: call
+    it from a service's own thread, never from a callback.
+    """
+    for answer in session.get(key, timeout=timeout, congestion_control=zenoh.CongestionControl.BLOCK):
+        if answer.ok is not None:
+            return answer.ok.payload.to_bytes()
+    return None
