@@ -19,7 +19,8 @@ process-global default), so several services can live in one test process.
 | ctxnav_policy_lag | histogram | | learner (versions behind) |
 | ctxnav_weights_version | gauge | service | all |
 | ctxnav_actors_alive | gauge | | learner |
-| ctxnav_eval_success / _spl / _lost_failure / _done_failure / _episode_length | gauge | split, room_type, done_signal | evaluator |
+| ctxnav_eval_<measure> (success, spl, lost_failure, done_failure, episode_length) | gauge | split, room_type, |
+| | | done_signal | evaluator |
 """
 
 from __future__ import annotations
@@ -36,28 +37,45 @@ class Metrics:
         self.service = service
         self.registry = CollectorRegistry()
         r = self.registry
-        self.frames = Counter("ctxnav_env_frames", "Environment frames (acted or learned from)", ["service"],
-                              registry=r).labels(service)
-        self.fps = Gauge("ctxnav_frames_per_second", "Recent frames per second", ["service"],
-                         registry=r).labels(service)
+        self.frames = Counter(
+            "ctxnav_env_frames", "Environment frames (acted or learned from)", ["service"], registry=r
+        ).labels(service)
+        self.fps = Gauge("ctxnav_frames_per_second", "Recent frames per second", ["service"], registry=r).labels(
+            service
+        )
         self.episodes = Counter("ctxnav_episodes", "Finished episodes by outcome", ["service", "outcome"], registry=r)
         self.rollouts_received = Counter("ctxnav_rollouts_received", "Rollouts received by the learner", registry=r)
-        self.rollouts_dropped = Counter("ctxnav_rollouts_dropped", "Rollouts dropped by the learner", ["reason"],
-                                        registry=r)
-        self.messages_dropped = Counter("ctxnav_messages_dropped", "Invalid wire messages dropped",
-                                        ["service", "kind", "reason"], registry=r)
-        self.update_seconds = Histogram("ctxnav_update_seconds", "Learner update time", registry=r,
-                                        buckets=(0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0))
+        self.rollouts_dropped = Counter(
+            "ctxnav_rollouts_dropped", "Rollouts dropped by the learner", ["reason"], registry=r
+        )
+        self.messages_dropped = Counter(
+            "ctxnav_messages_dropped", "Invalid wire messages dropped", ["service", "kind", "reason"], registry=r
+        )
+        self.update_seconds = Histogram(
+            "ctxnav_update_seconds",
+            "Learner update time",
+            registry=r,
+            buckets=(0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0),
+        )
         self.loss = Gauge("ctxnav_loss", "Learner loss terms", ["term"], registry=r)
         self.entropy = Gauge("ctxnav_entropy", "Mean policy entropy per step (nats)", registry=r)
         self.learning_rate = Gauge("ctxnav_learning_rate", "Current learning rate", registry=r)
-        self.policy_lag = Histogram("ctxnav_policy_lag", "Versions between acting and learning", registry=r,
-                                    buckets=(0, 1, 2, 4, 8, 16, 32, 64))
-        self.weights_version = Gauge("ctxnav_weights_version", "Weights version in use", ["service"],
-                                     registry=r).labels(service)
+        self.policy_lag = Histogram(
+            "ctxnav_policy_lag", "Versions between acting and learning", registry=r, buckets=(0, 1, 2, 4, 8, 16, 32, 64)
+        )
+        self.weights_version = Gauge(
+            "ctxnav_weights_version", "Weights version in use", ["service"], registry=r
+        ).labels(service)
         self.actors_alive = Gauge("ctxnav_actors_alive", "Actors with a liveliness token", registry=r)
-        self.eval = {m: Gauge(f"ctxnav_eval_{m}", f"Evaluation {m.replace('_', ' ')}",
-                              ["split", "room_type", "done_signal"], registry=r) for m in EVAL_MEASURES}
+        self.eval = {
+            m: Gauge(
+                f"ctxnav_eval_{m}",
+                f"Evaluation {m.replace('_', ' ')}",
+                ["split", "room_type", "done_signal"],
+                registry=r,
+            )
+            for m in EVAL_MEASURES
+        }
 
     def serve(self, port: int, address: str = "127.0.0.1") -> int:
         """Serve /metrics on address:port (port 0: any free port); returns the port."""
