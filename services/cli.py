@@ -131,39 +131,73 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _experiment(args: argparse.Namespace):
-    """An ExperimentConfig from the `train` flags (defaults are each config's own)."""
-    from ctxnav.context.embeddings import EmbeddingConfig
-    from ctxnav.learning.experiment import ExperimentConfig
-    from ctxnav.learning.learner import LearnerConfig
-    from ctxnav.models.policies import ModelConfig
-    from ctxnav.world.task import TaskConfig
+def _add_experiment_args(p: argparse.ArgumentParser) -> None:
+    """What to train on and with what; each flag overrides --config, which overrides the defaults."""
+    g = p.add_argument_group("experiment (defaults: ExperimentConfig and its parts)")
+    g.add_argument("--config", help="an ExperimentConfig as .json or .toml (flags override it)")
+    g.add_argument("--model", help="random, baseline, ours, ours_grid (default), ours_no_context or ours_lstm")
+    g.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, help="room types (default: all four)")
+    g.add_argument("--indices", help="scene indices, e.g. 0-1 (default: the train split)")
+    g.add_argument("--train-scenes", type=int, help="train scenes per room type (default 10)")
+    g.add_argument("--targets", help="known (default), unseen, or class names, e.g. Toaster,Microwave")
+    g.add_argument("--frames", type=int, help="frame budget; the learning rate decays to 0 over it (default 25M)")
+    g.add_argument("--num-envs", type=int, help="episode slots stepped together per actor (default 16)")
+    g.add_argument("--max-steps", type=int, help="training episode step limit (default 200, as the public code)")
+    g.add_argument("--embedding", choices=["spatial", "semantic", "vectors"], help="default spatial")
+    g.add_argument("--vectors", help="a word2vec or GloVe file, for --embedding vectors")
+    g.add_argument("--gamma", type=float, help="discount (default 0.99; public code 0.7)")
+    g.add_argument("--lr", type=float, help="RMSProp learning rate (default 7e-4)")
+    g.add_argument("--rmsprop-eps", type=float, help="RMSProp epsilon (default 1e-5; public code 0.1)")
+    g.add_argument("--entropy", type=float, help="entropy bonus coefficient (default 0.01)")
+    g.add_argument("--reward-clip", type=float, help="clip rewards to [-c, c] in the update (default off)")
+    g.add_argument("--seed", type=int, help="default 0")
+    _add_world_args(g)
 
-    targets = args.targets if args.targets in ("known", "unseen") else tuple(t for t in args.targets.split(",") if t)
-    learner = {
-        k: v
-        for k, v in (
-            ("gamma", args.gamma),
-            ("learning_rate", args.lr),
-            ("reward_clip", args.reward_clip),
-            ("rmsprop_eps", args.rmsprop_eps),
-            ("entropy_coef", args.entropy),
-        )
-        if v is not None
-    }
-    return ExperimentConfig(
-        room_types=tuple(args.rooms),
-        scene_indices=tuple(_index_range(args.indices)) if args.indices else None,
-        targets=targets,
-        splits=Splits(train_scenes=args.train_scenes),
-        world=_world_config(args),
-        task=TaskConfig(max_steps=args.max_steps),
-        model=ModelConfig(name=args.model),
-        learner=LearnerConfig(total_frames=args.frames, **learner),
-        embedding=EmbeddingConfig(name=args.embedding, vectors_path=args.vectors),
-        num_envs=args.num_envs,
-        seed=args.seed,
-    )
+
+def _experiment(args: argparse.Namespace):
+    """The ExperimentConfig: defaults, then --config, then the flags given."""
+    from ctxnav.config import load_config_file, merge
+    from ctxnav.learning.experiment import ExperimentConfig
+
+    base = load_config_file(ExperimentConfig, args.config) if args.config else ExperimentConfig()
+    overrides: dict = {}
+
+    def put(path: str, value) -> None:
+        if value is not None:
+            node = overrides
+            *parents, leaf = path.split(".")
+            for name in parents:
+                node = node.setdefault(name, {})
+            node[leaf] = value
+
+    targets = args.targets
+    if targets is not None and targets not in ("known", "unseen"):
+        targets = [t for t in targets.split(",") if t]
+    for path, value in (
+        ("room_types", args.rooms),
+        ("scene_indices", _index_range(args.indices) if args.indices else None),
+        ("targets", targets),
+        ("splits.train_scenes", args.train_scenes),
+        ("task.max_steps", args.max_steps),
+        ("model.name", args.model),
+        ("learner.total_frames", args.frames),
+        ("learner.gamma", args.gamma),
+        ("learner.learning_rate", args.lr),
+        ("learner.rmsprop_eps", args.rmsprop_eps),
+        ("learner.entropy_coef", args.entropy),
+        ("learner.reward_clip", args.reward_clip),
+        ("embedding.name", args.embedding),
+        ("embedding.vectors_path", args.vectors),
+        ("num_envs", args.num_envs),
+        ("seed", args.seed),
+        ("world.render.width", args.width),
+        ("world.render.height", args.height),
+        ("world.navigation.grid_step", args.grid_step),
+    ):
+        put(path, value)
+    cache = args.cache_dir if args.cache_dir is not None else (base.world.cache_dir or str(default_cache_dir()))
+    put("world.cache_dir", None if cache.lower() == "none" else cache)
+    return merge(base, overrides)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -190,6 +224,70 @@ def cmd_train(args: argparse.Namespace) -> int:
             f" SPL {o['spl']:.3f}, lost {100 * o['lost_failure']:.1f}%, done failures {100 * o['done_failure']:.1f}%"
         )
     return 0
+
+
+def _add_learner_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.learner.service import LearnerServiceConfig as C
+
+    g = p.add_argument_group("learner service")
+    g.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
+    g.add_argument("--listen", nargs="+", default=list(C.listen), help="Zenoh endpoints to listen on")
+    g.add_argument("--connect", nargs="*", default=list(C.connect), help="Zenoh endpoints to connect to")
+    g.add_argument("--metrics-address", default=C.metrics_address)
+    g.add_argument("--metrics-port", type=int, default=C.metrics_port, help="0: any free port")
+    g.add_argument("--checkpoint-dir", default=C.checkpoint_dir)
+    g.add_argument("--checkpoint-seconds", type=float, default=C.checkpoint_seconds)
+    g.add_argument("--keep-checkpoints", type=int, default=C.keep_checkpoints)
+    g.add_argument("--broadcast-every", type=int, default=C.broadcast_every, help="updates between broadcasts")
+    g.add_argument("--max-seconds", type=float, help="stop after this long")
+
+
+def cmd_learner(args: argparse.Namespace) -> int:
+    from ctxnav.services.learner.service import LearnerServiceConfig, serve
+
+    config = LearnerServiceConfig(
+        run=args.run,
+        listen=tuple(args.listen),
+        connect=tuple(args.connect),
+        metrics_address=args.metrics_address,
+        metrics_port=args.metrics_port,
+        checkpoint_dir=args.checkpoint_dir,
+        checkpoint_seconds=args.checkpoint_seconds,
+        keep_checkpoints=args.keep_checkpoints,
+        broadcast_every=args.broadcast_every,
+        max_seconds=args.max_seconds,
+    )
+    return serve(_experiment(args), config)
+
+
+def _add_actor_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.actor.service import ActorServiceConfig as C
+
+    p.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
+    p.add_argument("--connect", nargs="+", default=list(C.connect), help="the learner's (or a router's) endpoints")
+    p.add_argument("--actor-id", default=C.actor_id, help="default <host>-<pid>")
+    p.add_argument("--num-envs", type=int, help="episode slots (default: the run config's)")
+    p.add_argument("--seed", type=int, help="default: derived from the actor id")
+    p.add_argument("--metrics-address", default=C.metrics_address)
+    p.add_argument("--metrics-port", type=int, default=C.metrics_port, help="0 (default): any free port")
+    p.add_argument("--max-seconds", type=float, help="stop after this long")
+
+
+def cmd_actor(args: argparse.Namespace) -> int:
+    from ctxnav.services.actor.service import ActorServiceConfig, serve
+
+    return serve(
+        ActorServiceConfig(
+            run=args.run,
+            connect=tuple(args.connect),
+            actor_id=args.actor_id,
+            num_envs=args.num_envs,
+            seed=args.seed,
+            metrics_address=args.metrics_address,
+            metrics_port=args.metrics_port,
+            max_seconds=args.max_seconds,
+        )
+    )
 
 
 def cmd_cluster(args: argparse.Namespace) -> int:
@@ -258,32 +356,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train a policy (--local: in-process actors, for debugging and small runs)")
     p.add_argument("--local", action="store_true", help="run the learner with in-process actors")
-    p.add_argument(
-        "--model",
-        default="ours_grid",
-        help="random, baseline, ours, ours_grid, ours_no_context or ours_lstm (default ours_grid)",
-    )
-    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
-    p.add_argument("--indices", help="scene indices, e.g. 0-1 (default: the train split)")
-    p.add_argument("--train-scenes", type=int, default=Splits.train_scenes, help="train scenes per room type")
-    p.add_argument("--targets", default="known", help="known, unseen, or class names, e.g. Toaster,Microwave")
-    p.add_argument("--frames", type=int, default=2_000_000, help="frame budget (the learning rate decays to 0 over it)")
     p.add_argument("--minutes", type=float, help="stop after this many minutes even if frames are left")
-    p.add_argument("--num-envs", type=int, default=16, help="episodes stepped together")
-    p.add_argument("--max-steps", type=int, default=200, help="training episode step limit (public code: 200)")
-    p.add_argument("--embedding", default="spatial", help="spatial, semantic or vectors (with --vectors FILE)")
-    p.add_argument("--vectors", help="a word2vec or GloVe file, for --embedding vectors")
-    p.add_argument("--gamma", type=float, help="discount (default 0.99; public code 0.7)")
-    p.add_argument("--lr", type=float, help="RMSProp learning rate (default 7e-4)")
-    p.add_argument("--rmsprop-eps", type=float, help="RMSProp epsilon (default 1e-5; public code 0.1)")
-    p.add_argument("--entropy", type=float, help="entropy bonus coefficient (default 0.01)")
-    p.add_argument("--reward-clip", type=float, help="clip rewards to [-c, c] in the update (default off)")
     p.add_argument("--eval-episodes", type=int, default=0, help="fixed evaluation episodes per scene and target")
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-interval", type=float, default=10.0, help="seconds between status lines")
     p.add_argument("--run-dir", default="runs/train-local", help="learning curve, config, model, evaluation")
-    _add_world_args(p)
+    _add_experiment_args(p)
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("learner", help="the learner service (python -m ctxnav.services.learner)")
+    _add_learner_args(p)
+    _add_experiment_args(p)
+    p.set_defaults(func=cmd_learner)
+
+    p = sub.add_parser("actor", help="an actor service (python -m ctxnav.services.actor)")
+    _add_actor_args(p)
+    p.set_defaults(func=cmd_actor)
 
     p = sub.add_parser("cluster", help="the main job: a local cluster (now: prepare scenes and previews)")
     p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))

@@ -13,7 +13,7 @@ from ctxnav.context.embeddings import EmbeddingConfig, load_embedding
 from ctxnav.context.grid import GridConfig
 from ctxnav.learning.learner import LearnerConfig
 from ctxnav.learning.vec_env import VecSearch
-from ctxnav.models.features import FeatureConfig, FeatureExtractor, scene_features
+from ctxnav.models.features import BACKBONES, FeatureConfig, FeatureExtractor, scene_features
 from ctxnav.models.policies import ModelConfig, build_model
 from ctxnav.progress import Progress
 from ctxnav.world.classes import ROOM_TYPES, check_room_type, get_class
@@ -98,10 +98,20 @@ def load_inputs(config: ExperimentConfig, scenes: list[Scene]) -> AgentInputs:
     return AgentInputs(cosine, vectors, features, feature_dim, embedding_dim)
 
 
-def make_model(config: ExperimentConfig, inputs: AgentInputs) -> nn.Module:
+def model_config(config: ExperimentConfig, inputs: AgentInputs | None = None) -> ModelConfig:
+    """The model's config with input sizes filled in: from loaded inputs, or from the configs
+    alone (the learner needs the sizes but neither scenes nor features)."""
+    if inputs is not None:
+        return replace(config.model, feature_dim=inputs.feature_dim, embedding_dim=inputs.embedding_dim)
+    spec = config.model.spec
+    feature_dim = BACKBONES[config.features.backbone].dim if spec.features else config.model.feature_dim
+    embedding_dim = load_embedding(config.embedding).dim if spec.target_embedding else config.model.embedding_dim
+    return replace(config.model, feature_dim=feature_dim, embedding_dim=embedding_dim)
+
+
+def make_model(config: ExperimentConfig, inputs: AgentInputs | None = None) -> nn.Module:
     torch.manual_seed(config.seed)
-    model_config = replace(config.model, feature_dim=inputs.feature_dim, embedding_dim=inputs.embedding_dim)
-    return build_model(model_config, config.grid)
+    return build_model(model_config(config, inputs), config.grid)
 
 
 def make_vec(config: ExperimentConfig, inputs: AgentInputs, source, num_envs: int) -> VecSearch:

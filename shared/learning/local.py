@@ -15,6 +15,7 @@ from collections import deque
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -29,6 +30,7 @@ from ctxnav.learning.experiment import (
     make_vec,
 )  # fmt: skip
 from ctxnav.learning.learner import Learner
+from ctxnav.learning.plots import curve_image
 from ctxnav.learning.vec_env import EpisodeStats
 from ctxnav.world.task import SUCCESS, TaskConfig
 
@@ -82,35 +84,40 @@ def train_local(
     start = last_log = time.monotonic()
     budget = config.learner.total_frames
     stats = None
+
+    def report() -> None:
+        elapsed = time.monotonic() - start
+        point = {
+            "frames": learner.frames,
+            "seconds": round(elapsed, 2),
+            "fps": learner.frames / elapsed,
+            "episodes": episodes,
+            **_window_stats(window),
+            **({k: v for k, v in asdict(stats).items() if k != "frames"} if stats else {}),
+        }
+        curve.append(point)
+        if curve_file:
+            curve_file.write(json.dumps(point) + "\n")
+            curve_file.flush()
+        eta = (budget - learner.frames) / max(point["fps"], 1e-9)
+        stream.write(
+            f"frames {learner.frames}/{budget} ({100 * learner.frames / budget:.0f}%)"
+            f" {point['fps']:.0f} fps | episodes {episodes} | success {100 * point['success']:.1f}%"
+            f" spl {point['spl']:.3f} | reward {point['reward']:.2f} | ETA {eta:.0f}s\n"
+        )
+        stream.flush()
+
     try:
         while learner.frames < budget and (max_seconds is None or time.monotonic() - start < max_seconds):
             rollout, finished = collector.collect(learner.version)
             window.extend(finished)
             episodes += len(finished)
             stats = learner.update(rollout) or stats
-            now = time.monotonic()
-            if now - last_log >= log_interval or learner.frames >= budget:
-                last_log = now
-                elapsed = now - start
-                point = {
-                    "frames": learner.frames,
-                    "seconds": round(elapsed, 2),
-                    "fps": learner.frames / elapsed,
-                    "episodes": episodes,
-                    **_window_stats(window),
-                    **({k: v for k, v in asdict(stats).items() if k != "frames"} if stats else {}),
-                }
-                curve.append(point)
-                if curve_file:
-                    curve_file.write(json.dumps(point) + "\n")
-                    curve_file.flush()
-                eta = (budget - learner.frames) / max(point["fps"], 1e-9)
-                stream.write(
-                    f"frames {learner.frames}/{budget} ({100 * learner.frames / budget:.0f}%)"
-                    f" {point['fps']:.0f} fps | episodes {episodes} | success {100 * point['success']:.1f}%"
-                    f" spl {point['spl']:.3f} | reward {point['reward']:.2f} | ETA {eta:.0f}s\n"
-                )
-                stream.flush()
+            if time.monotonic() - last_log >= log_interval:
+                last_log = time.monotonic()
+                report()
+        if not curve or curve[-1]["frames"] < learner.frames:
+            report()  # the end, however it came
     finally:
         if curve_file:
             curve_file.close()
@@ -131,4 +138,7 @@ def train_local(
             (out / "final_eval.json").write_text(json.dumps(final, indent=1))
     if out:
         torch.save(model.state_dict(), out / "model.pt")
+        if curve:
+            title = f"{config.model.name}: {', '.join(s.name for s in scenes)}"
+            cv2.imwrite(str(out / "curve.png"), curve_image(curve, title))
     return TrainResult(learner.frames, time.monotonic() - start, episodes, curve, final)
