@@ -317,6 +317,9 @@ def cmd_cluster(args: argparse.Namespace) -> int:
     return 0
 
 
+SERVICES = ("learner", "actor", "evaluator", "cluster")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ctxnav", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -385,9 +388,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # Services report their status lines at INFO; one-shot commands only warnings unless -v.
+    quiet = args.command not in SERVICES and not args.verbose
     logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+        level=logging.WARNING if quiet else logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
+    logging.getLogger("gensim").setLevel(logging.WARNING)
     try:
         return args.func(args)
     except ValueError as e:

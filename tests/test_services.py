@@ -1,0 +1,238 @@
+"""Real processes on real Zenoh over loopback: a learner, actors, faults."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from ctxnav import wire
+
+EXPERIMENT = [
+    "--rooms",
+    "bathroom",
+    "--indices",
+    "1",
+    "--targets",
+    "LightSwitch",
+    "--width",
+    "96",
+    "--height",
+    "72",
+    "--num-envs",
+    "8",
+]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Cluster:
+    """Starts services as subprocesses with their own cache folder; stops them all at the end."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.zenoh_port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.zenoh_port}"
+        self.env = {**os.environ, "CTXNAV_CACHE": str(tmp / "cache"), "PYTHONUNBUFFERED": "1"}
+        self.procs: list[subprocess.Popen] = []
+        self.checkpoints = tmp / "checkpoints"
+
+    def start(self, service: str, *args: str, metrics_port: int) -> subprocess.Popen:
+        log = open(self.tmp / f"{service}-{len(self.procs)}.log", "w")  # noqa: SIM115 - closed with the process
+        cmd = [sys.executable, "-m", f"ctxnav.services.{service}", "--metrics-port", str(metrics_port), *args]
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env)
+        proc.log_path = log.name  # type: ignore[attr-defined]
+        self.procs.append(proc)
+        return proc
+
+    def learner(self, metrics_port: int, *extra: str) -> subprocess.Popen:
+        return self.start(
+            "learner",
+            "--listen",
+            self.endpoint,
+            "--checkpoint-dir",
+            str(self.checkpoints),
+            "--checkpoint-seconds",
+            "3",
+            *EXPERIMENT,
+            *extra,
+            metrics_port=metrics_port,
+        )
+
+    def actor(self, metrics_port: int, actor_id: str) -> subprocess.Popen:
+        return self.start("actor", "--connect", self.endpoint, "--actor-id", actor_id, metrics_port=metrics_port)
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def scrape(port: int) -> dict[tuple[str, tuple], float]:
+    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+    return {
+        (s.name, tuple(sorted(s.labels.items()))): s.value
+        for family in text_string_to_metric_families(text)
+        for s in family.samples
+    }
+
+
+def metric(port: int, name: str, **labels) -> float:
+    try:
+        values = scrape(port)
+    except OSError:
+        return float("nan")
+    key = (name, tuple(sorted(labels.items())))
+    return values.get(key, float("nan"))
+
+
+def wait_for(what: str, condition, timeout: float = 90.0, procs=()) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return
+        for p in procs:
+            if p.poll() is not None:
+                raise AssertionError(
+                    f"{what}: process exited with {p.returncode}; log:\n" + Path(p.log_path).read_text()[-3000:]
+                )
+        time.sleep(0.5)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture()
+def cluster(tmp_path):
+    c = Cluster(tmp_path)
+    yield c
+    c.stop()
+
+
+def test_learner_and_two_actors_train_and_recover_from_faults(cluster):
+    lp, a1, a2 = free_port(), free_port(), free_port()
+    learner = cluster.learner(lp)
+    actors = [cluster.actor(a1, "actor-1"), cluster.actor(a2, "actor-2")]
+    procs = [learner, *actors]
+    wait_for("two actors alive", lambda: metric(lp, "ctxnav_actors_alive") == 2, procs=procs)
+    wait_for(
+        "the version to advance", lambda: metric(lp, "ctxnav_weights_version", service="learner") >= 20, procs=procs
+    )
+    # actors pick up new weights from the broadcast
+    wait_for(
+        "actors on new weights",
+        lambda: (
+            min(
+                metric(a1, "ctxnav_weights_version", service="actor"),
+                metric(a2, "ctxnav_weights_version", service="actor"),
+            )
+            >= 4
+        ),
+        procs=procs,
+    )
+    assert metric(a1, "ctxnav_env_frames_total", service="actor") > 0
+    assert metric(lp, "ctxnav_rollouts_received_total") > 0
+
+    # kill -9 one actor: its liveliness goes away and the learner keeps training
+    actors[0].kill()
+    actors[0].wait()
+    wait_for("one actor alive", lambda: metric(lp, "ctxnav_actors_alive") == 1, procs=[learner, actors[1]])
+    v = metric(lp, "ctxnav_weights_version", service="learner")
+    wait_for(
+        "training to go on",
+        lambda: metric(lp, "ctxnav_weights_version", service="learner") >= v + 10,
+        procs=[learner, actors[1]],
+    )
+
+    # kill the learner and start it again: it resumes from its checkpoint, the actor reconnects
+    wait_for("a checkpoint", lambda: any(cluster.checkpoints.glob("checkpoint-*.pt")), procs=[learner])
+    time.sleep(3.5)  # let a newer checkpoint land
+    learner.kill()
+    learner.wait()
+    saved = max(int(p.stem.split("-")[1]) for p in cluster.checkpoints.glob("checkpoint-*.pt"))
+    lp2 = free_port()
+    learner2 = cluster.learner(lp2)
+    wait_for(
+        "the restarted learner",
+        lambda: metric(lp2, "ctxnav_weights_version", service="learner") >= saved,
+        procs=[learner2, actors[1]],
+    )
+    wait_for("the actor to rejoin", lambda: metric(lp2, "ctxnav_actors_alive") == 1, procs=[learner2, actors[1]])
+    wait_for(
+        "training after the restart",
+        lambda: metric(lp2, "ctxnav_weights_version", service="learner") >= saved + 10,
+        procs=[learner2],
+    )
+    assert "resumed from" in Path(learner2.log_path).read_text()
+
+    # SIGTERM: clean exits with status 0, and a final checkpoint
+    for p in (actors[1], learner2):
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=30) == 0
+    assert max(int(p.stem.split("-")[1]) for p in cluster.checkpoints.glob("checkpoint-*.pt")) > saved
+
+
+def test_malformed_messages_are_dropped_and_counted(cluster):
+    lp = free_port()
+    learner = cluster.learner(lp)
+    session = wire.open_session(connect=[cluster.endpoint])
+    keys = wire.Keys("default")
+    try:
+        answers = []
+        wait_for(
+            "the weights query",
+            lambda: answers.append(wire.fetch(session, keys.weights_query, 2)) or answers[-1],
+            procs=[learner],
+        )
+        assert wire.decode_weights(answers[-1])[0] == 0
+        pub = wire.declare_publisher(session, keys.rollouts("intruder"))
+        wait_for("a route to the learner", lambda: pub.matching_status.matching, procs=[learner])
+        import msgpack
+
+        for payload in (
+            b"\x00garbage",
+            msgpack.packb({"kind": "rollout", "schema": 999}),
+            msgpack.packb({"kind": "weights", "schema": 1}),
+            b"x" * (65 * 2**20),
+        ):
+            pub.put(payload)
+        wait_for(
+            "drops counted",
+            lambda: sum(v for (n, _), v in scrape(lp).items() if n == "ctxnav_messages_dropped_total") >= 4,
+            procs=[learner],
+        )
+        reasons = {dict(k)["reason"] for (n, k), _ in scrape(lp).items() if n == "ctxnav_messages_dropped_total"}
+        assert {"malformed", "wrong_schema", "wrong_kind", "oversized"} <= reasons
+        assert learner.poll() is None  # still alive
+    finally:
+        session.close()
+
+
+def test_a_corrupt_checkpoint_is_skipped_and_reported(cluster):
+    lp = free_port()
+    learner = cluster.learner(lp, "--max-seconds", "4")
+    assert learner.wait(timeout=60) == 0
+    saved = sorted(cluster.checkpoints.glob("checkpoint-*.pt"))
+    assert saved
+    newer = cluster.checkpoints / "checkpoint-9999999999.pt"
+    newer.write_bytes(saved[-1].read_bytes()[:1000])  # a truncated "newest" checkpoint
+    lp2 = free_port()
+    learner2 = cluster.learner(lp2, "--max-seconds", "4")
+    assert learner2.wait(timeout=60) == 0
+    log = Path(learner2.log_path).read_text()
+    assert "skipping corrupt checkpoint" in log and "checkpoint-9999999999.pt" in log and "resumed from" in log
