@@ -21,7 +21,7 @@ so a message is only ever maps, lists, strings, numbers and bytes.
 | ---------- | -------------------------------------------------------------------------------------- |
 | rollout    | actor_id, policy_version, frames (T*B), observations {name: array}, actions, rewards,  |
 |            | dones, behaviour_logp, starts, initial_state (null or [h, c]), episodes [EpisodeStats] |
-| weights    | version, model (ModelConfig as plain data), state {name: float32 array}                |
+| weights    | version, frames, model (ModelConfig as plain data), state {name: float32 array}        |
 | config     | config (ExperimentConfig as plain data)                                                |
 | evaluation | version, frames, split, results (nested map of numbers and strings)                    |
 
@@ -80,7 +80,8 @@ from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
 
 log = logging.getLogger(__name__)
 
-SCHEMA = 1  # bump when any message layout changes; a peer on another schema is dropped, never guessed at
+# Bump SCHEMA when any message layout changes: a peer on another schema is dropped, never guessed at.
+SCHEMA = 2  # 2: weights carry the learner's frame count
 ROLLOUT, WEIGHTS, CONFIG, EVALUATION = "rollout", "weights", "config", "evaluation"
 MiB = 1 << 20
 DEFAULT_LIMITS: Mapping[str, int] = MappingProxyType(
@@ -208,6 +209,7 @@ class WeightsMessage:
     version: int
     model: dict  # ModelConfig as plain data (checked to build one)
     state: dict[str, np.ndarray]  # float32, as `model.state_dict()` names them
+    frames: int = 0  # frames the learner had learned from when it sent these weights
 
 
 @dataclass
@@ -266,12 +268,18 @@ def decode_rollout(payload: bytes | zenoh.ZBytes, max_bytes: int | None = None) 
     return RolloutMessage(actor_id, rollout, episodes)
 
 
-def encode_weight_arrays(version: int, model: Mapping, state: Mapping[str, np.ndarray]) -> bytes:
+def encode_weight_arrays(version: int, model: Mapping, state: Mapping[str, np.ndarray], frames: int = 0) -> bytes:
     """The numpy core of `encode_weights`: `model` is plain data, `state` float32 arrays."""
     for name, arr in state.items():
         if arr.dtype != np.float32:
             raise WireError("bad_field", f"weights.state[{name!r}] must be float32, got {arr.dtype}")
-    return _pack(WEIGHTS, version=version, model=dict(model), state={k: _encode_array(v) for k, v in state.items()})
+    return _pack(
+        WEIGHTS,
+        version=version,
+        frames=int(frames),
+        model=dict(model),
+        state={k: _encode_array(v) for k, v in state.items()},
+    )
 
 
 def decode_weight_arrays(payload: bytes | zenoh.ZBytes, max_bytes: int | None = None) -> WeightsMessage:
@@ -282,17 +290,20 @@ def decode_weight_arrays(payload: bytes | zenoh.ZBytes, max_bytes: int | None = 
         model = to_dict(from_dict(ModelConfig, model))
     except ValueError as error:
         raise WireError("bad_field", f"weights.model: {error}") from error
+    frames = f.integer("frames")
     state = f.arrays("state")
     for name, arr in state.items():
         if arr.dtype != np.float32:
             f.fail(f"state[{name!r}]", "a float32 array", arr.dtype.name)
-    return WeightsMessage(version, model, state)
+    return WeightsMessage(version, model, state, frames)
 
 
-def encode_weights(version: int, model_config: ModelConfig, state_dict: Mapping[str, torch.Tensor]) -> bytes:
+def encode_weights(
+    version: int, model_config: ModelConfig, state_dict: Mapping[str, torch.Tensor], frames: int = 0
+) -> bytes:
     """A model's weights (`model.state_dict()`) and the config that builds the model."""
     arrays = {name: tensor.detach().cpu().numpy() for name, tensor in state_dict.items()}
-    return encode_weight_arrays(version, to_dict(model_config), arrays)
+    return encode_weight_arrays(version, to_dict(model_config), arrays, frames)
 
 
 def decode_weights(
@@ -300,7 +311,11 @@ def decode_weights(
 ) -> tuple[int, dict, dict[str, torch.Tensor]]:
     """(version, model config as plain data, state dict ready for `model.load_state_dict`)."""
     message = decode_weight_arrays(payload, max_bytes)
-    return message.version, message.model, {name: torch.from_numpy(arr) for name, arr in message.state.items()}
+    return message.version, message.model, weights_state_dict(message)
+
+
+def weights_state_dict(message: WeightsMessage) -> dict[str, torch.Tensor]:
+    return {name: torch.from_numpy(arr) for name, arr in message.state.items()}
 
 
 def encode_config(config: ExperimentConfig) -> bytes:

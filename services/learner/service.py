@@ -133,7 +133,9 @@ class LearnerService:
         log.info("checkpoint %s", path)
 
     def _encode_weights(self) -> bytes:
-        self._weights = wire.encode_weights(self.learner.version, self.model_config, self.model.state_dict())
+        self._weights = wire.encode_weights(
+            self.learner.version, self.model_config, self.model.state_dict(), self.learner.frames
+        )
         self.metrics.weights_version.set(self.learner.version)
         return self._weights
 

@@ -1,9 +1,13 @@
-"""A learning-curve picture (success and SPL against training time), drawn with OpenCV."""
+"""Pictures of learning: the learning curve, trajectory maps (Fig. 5), context-grid heat maps (Fig. 4)."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+
+from ctxnav.context.grid import build_grid, target_similarity
+from ctxnav.world.preview import draw_boxes, top_down_map
+from ctxnav.world.task import SearchEpisode
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
@@ -34,3 +38,60 @@ def curve_image(points: list[dict], title: str, width: int = 720, height: int = 
         )
     cv2.putText(img, title, (left, 24), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     return img
+
+
+def _goal_state(episode: SearchEpisode) -> int:
+    """The end of a shortest path from the episode's start (follow the BFS distances down)."""
+    dist = episode.target_map.distance
+    transitions = episode.scene.graph.transitions
+    state = episode.start
+    while dist[state] > 0:
+        state = min((int(transitions[state, a]) for a in range(8)), key=lambda s: dist[s] if dist[s] >= 0 else 10**9)
+    return state
+
+
+def trajectory_map(episode: SearchEpisode) -> np.ndarray:
+    """The room from above with the cells the agent visited shaded by count, its start and the
+    goal of a shortest path marked (the paper's Fig. 5)."""
+    graph = episode.scene.graph
+    positions = graph.decompose(np.array(episode.trajectory))[0]
+    visits = {int(p): int(n) for p, n in zip(*np.unique(positions, return_counts=True))}
+    start = graph.positions[graph.decompose(episode.start)[0]]
+    goal = graph.positions[graph.decompose(_goal_state(episode))[0]]
+    img = top_down_map(episode.scene, visits=visits, marks={"start": tuple(start), "goal": tuple(goal)})
+    text = (
+        f"{episode.target_map.target}: {episode.outcome or 'running'}, {episode.steps} steps"
+        f" (shortest {episode.shortest})"
+    )
+    cv2.putText(img, text, (24, 16), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def grid_figure(episode: SearchEpisode, cosine: np.ndarray, size: int = 16) -> np.ndarray:
+    """The view where the target's box was largest in the episode, with its boxes, beside the
+    context grid it made (the paper's Fig. 4)."""
+    scene, tmap = episode.scene, episode.target_map
+    state = max(episode.trajectory, key=lambda s: tmap.area[s])
+    boxes = scene.boxes(state)
+    view = draw_boxes(scene.rgb(state), boxes, {tmap.class_id})
+    rc = scene.config.render
+    grid = build_grid(boxes, target_similarity(cosine, tmap.class_id), rc.width, rc.height, size)
+    cell = max(1, view.shape[0] // size)
+    heat = cv2.applyColorMap((grid * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
+    heat = cv2.resize(heat, (cell * size, cell * size), interpolation=cv2.INTER_NEAREST)
+    for r, c in zip(*np.nonzero(grid)):
+        cv2.putText(
+            heat,
+            f"{grid[r, c]:.2f}",
+            (c * cell + 1, r * cell + cell // 2 + 3),
+            _FONT,
+            0.25,
+            (255, 255, 255) if grid[r, c] < 0.6 else (0, 0, 0),
+            1,
+            cv2.LINE_AA,
+        )
+    pad = np.full((view.shape[0], 10, 3), 255, np.uint8)
+    heat = np.vstack([heat, np.full((view.shape[0] - heat.shape[0], heat.shape[1], 3), 255, np.uint8)])
+    out = np.hstack([view, pad, heat])
+    cv2.putText(out, f"target {tmap.target}", (6, 14), _FONT, 0.45, (0, 0, 255), 1, cv2.LINE_AA)
+    return out
