@@ -290,31 +290,85 @@ def cmd_actor(args: argparse.Namespace) -> int:
     )
 
 
-def cmd_cluster(args: argparse.Namespace) -> int:
-    """The main job. Until the services land (issue 4) it prepares what the cluster needs: the
-    train scenes' caches (with progress) and a preview of each scene for a look."""
-    import cv2
+def _add_evaluator_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.evaluator.service import EvaluatorServiceConfig as C
 
-    from ctxnav.world.precompute import precompute
-    from ctxnav.world.preview import scene_preview
-    from ctxnav.world.scene import Scene
+    p.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
+    p.add_argument("--connect", nargs="+", default=list(C.connect), help="the learner's (or a router's) endpoints")
+    p.add_argument("--metrics-address", default=C.metrics_address)
+    p.add_argument("--metrics-port", type=int, default=C.metrics_port, help="0: any free port")
+    p.add_argument("--every-frames", type=int, default=C.every_frames, help="learned frames between evaluations")
+    p.add_argument("--episodes", type=int, default=C.episodes_per_pair, help="episodes per scene and target")
+    p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
+    p.add_argument("--out-dir", default=C.out_dir, help="results.jsonl, table.md, pictures/")
+    p.add_argument("--max-seconds", type=float, help="stop after this long")
 
-    config = _world_config(args)
-    if config.cache_dir is None:
-        raise SystemExit("the cluster needs a cache folder: --cache-dir must not be 'none'")
-    scenes = _scene_list(args.rooms, "train", None, Splits(train_scenes=args.train_scenes))
-    out = Path(args.run_dir) / "previews"
-    out.mkdir(parents=True, exist_ok=True)
-    print(
-        f"preparing {len(scenes)} train scenes with {args.workers} workers; cache {config.cache_dir}", file=sys.stderr
+
+def cmd_evaluator(args: argparse.Namespace) -> int:
+    from ctxnav.services.evaluator.service import EvaluatorServiceConfig, serve
+
+    return serve(
+        EvaluatorServiceConfig(
+            run=args.run,
+            connect=tuple(args.connect),
+            metrics_address=args.metrics_address,
+            metrics_port=args.metrics_port,
+            every_frames=args.every_frames,
+            episodes_per_pair=args.episodes,
+            full=args.full,
+            out_dir=args.out_dir,
+            max_seconds=args.max_seconds,
+        )
     )
-    precompute(scenes, config, workers=args.workers)
-    for room, index in scenes:
-        scene = Scene(room, index, config)
-        cv2.imwrite(str(out / f"{scene.name}.png"), scene_preview(scene))
-    print(f"scene previews in {out}/")
-    print("the actor, learner and evaluator services are not built yet (issue 4); this job will start them.")
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    """Offline: the same evaluation as the evaluator service, for one checkpoint file."""
+    import torch
+
+    from ctxnav.config import from_dict
+    from ctxnav.learning.experiment import ExperimentConfig, make_model
+    from ctxnav.learning.suite import PAPER_EPISODES, EvalConfig, EvaluationSuite, markdown_table
+    from ctxnav.services.evaluator.service import write_reports
+
+    state = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
+    if not isinstance(state, dict) or "model" not in state or "config" not in state:
+        raise SystemExit(f"{args.checkpoint} is not a ctxnav learner checkpoint (needs 'model' and 'config')")
+    experiment = from_dict(ExperimentConfig, state["config"])
+    if args.cache_dir is not None:
+        from dataclasses import replace
+
+        cache = None if args.cache_dir.lower() == "none" else args.cache_dir
+        experiment = replace(experiment, world=replace(experiment.world, cache_dir=cache))
+    model = make_model(experiment)
+    model.load_state_dict(state["model"])
+    episodes = PAPER_EPISODES if args.full else args.episodes
+    suite = EvaluationSuite(experiment, EvalConfig(episodes_per_pair=episodes, seed=args.seed))
+    results = suite.evaluate(model, Path(args.out_dir) / "pictures" / f"v{state['version']}")
+    write_reports(Path(args.out_dir), int(state["version"]), int(state["frames"]), results)
+    print(f"weights version {state['version']} ({state['frames']} frames), {episodes} episodes per scene and target")
+    print("\nwith the Done signal:\n" + markdown_table(results, mode="done"))
+    print("\nwithout the Done signal:\n" + markdown_table(results, mode="no_done"))
+    print(f"\nresults in {args.out_dir}/results.jsonl and table.md, pictures in {args.out_dir}/pictures/")
     return 0
+
+
+def cmd_cluster(args: argparse.Namespace) -> int:
+    """The main job: a learner, actors and an evaluator, as processes on Zenoh peers over loopback."""
+    from ctxnav.services.launcher import ClusterConfig, run_cluster
+
+    return run_cluster(
+        _experiment(args),
+        ClusterConfig(
+            run=args.run,
+            run_dir=args.run_dir,
+            actors=args.actors,
+            zenoh_port=args.zenoh_port,
+            eval_every_frames=args.eval_every_frames,
+            workers=args.workers,
+            max_seconds=args.max_seconds,
+        ),
+    )
 
 
 SERVICES = ("learner", "actor", "evaluator", "cluster")
@@ -375,12 +429,28 @@ def build_parser() -> argparse.ArgumentParser:
     _add_actor_args(p)
     p.set_defaults(func=cmd_actor)
 
-    p = sub.add_parser("cluster", help="the main job: a local cluster (now: prepare scenes and previews)")
-    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
-    p.add_argument("--train-scenes", type=int, default=Splits.train_scenes, help="train scenes per room type")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--run-dir", default="runs/local", help="where reports and previews go")
-    _add_world_args(p)
+    p = sub.add_parser("evaluator", help="the evaluator service (python -m ctxnav.services.evaluator)")
+    _add_evaluator_args(p)
+    p.set_defaults(func=cmd_evaluator)
+
+    p = sub.add_parser("eval", help="evaluate a checkpoint offline and print the paper's tables")
+    p.add_argument("--checkpoint", required=True, help="a learner checkpoint (checkpoint-*.pt)")
+    p.add_argument("--episodes", type=int, default=5, help="episodes per scene and target (quick)")
+    p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
+    p.add_argument("--seed", type=int, default=0, help="fixes the episodes and the policy's sampling")
+    p.add_argument("--out-dir", default="runs/eval", help="results.jsonl, table.md, pictures/")
+    p.add_argument("--cache-dir", help="scene cache folder (default: the run's)")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("cluster", help="the main job: learner, actors and evaluator on this machine")
+    p.add_argument("--run", default="local", help="run name (key expressions under ctxnav/<run>/)")
+    p.add_argument("--run-dir", default="runs/local", help="checkpoints, logs, evaluation reports, previews")
+    p.add_argument("--actors", type=int, help="actor processes (default: one per CPU beyond the first)")
+    p.add_argument("--zenoh-port", type=int, default=7447, help="the learner's loopback endpoint port")
+    p.add_argument("--eval-every-frames", type=int, default=500_000, help="learned frames between evaluations")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes for scene precompute")
+    p.add_argument("--max-seconds", type=float, help="stop the cluster after this long")
+    _add_experiment_args(p)
     p.set_defaults(func=cmd_cluster)
     return parser
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -187,6 +188,58 @@ def test_learner_and_two_actors_train_and_recover_from_faults(cluster):
     assert max(int(p.stem.split("-")[1]) for p in cluster.checkpoints.glob("checkpoint-*.pt")) > saved
 
 
+def test_the_evaluator_follows_the_weights_and_reports(cluster):
+    lp, ap, ep = free_port(), free_port(), free_port()
+    out = cluster.tmp / "eval"
+    procs = [
+        cluster.learner(lp),
+        cluster.actor(ap, "actor-1"),
+        cluster.start(
+            "evaluator",
+            "--connect",
+            cluster.endpoint,
+            "--every-frames",
+            "2000",
+            "--episodes",
+            "1",
+            "--out-dir",
+            str(out),
+            metrics_port=ep,
+        ),
+    ]
+    session = wire.open_session(connect=[cluster.endpoint], listen=["tcp/127.0.0.1:0"])
+    received = []
+    subscriber = session.declare_subscriber(
+        wire.Keys("default").evaluation, lambda s: received.append(s.payload.to_bytes())
+    )
+    try:
+        wait_for("an evaluation", lambda: (out / "table.md").exists(), timeout=180, procs=procs)
+        results = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+        splits = results[0]["results"]
+        assert set(splits) == {
+            "known_scenes_known_targets",
+            "unseen_scenes_known_targets",
+            "unseen_scenes_unseen_targets",
+        }
+        assert set(splits["unseen_scenes_known_targets"]) == {"done", "no_done"}
+        overall = splits["unseen_scenes_known_targets"]["done"]["overall"]
+        assert overall["episodes"] > 0 and 0 <= overall["spl"] <= overall["success"] <= 1
+        assert "| unseen scenes known targets | Ours |" in (out / "table.md").read_text()
+        assert list((out / "pictures").rglob("*-trajectory.png")) and list((out / "pictures").rglob("*-grid.png"))
+        value = metric(
+            ep, "ctxnav_eval_success", split="unseen_scenes_known_targets", room_type="bathroom", done_signal="true"
+        )
+        assert 0.0 <= value <= 1.0
+        for port in (lp, ap, ep):  # every service's /metrics parses
+            assert any(name.startswith("ctxnav_") for name, _ in scrape(port))
+        wait_for("the evaluation message", lambda: received, timeout=30, procs=procs)
+        message = wire.decode_evaluation(received[0])
+        assert message.split in splits and "done" in message.results
+    finally:
+        subscriber.undeclare()
+        session.close()
+
+
 def test_malformed_messages_are_dropped_and_counted(cluster):
     lp = free_port()
     learner = cluster.learner(lp)
@@ -236,3 +289,34 @@ def test_a_corrupt_checkpoint_is_skipped_and_reported(cluster):
     assert learner2.wait(timeout=60) == 0
     log = Path(learner2.log_path).read_text()
     assert "skipping corrupt checkpoint" in log and "checkpoint-9999999999.pt" in log and "resumed from" in log
+
+
+def test_offline_eval_of_a_checkpoint_is_reproducible(cluster):
+    learner = cluster.learner(free_port(), "--max-seconds", "2")
+    assert learner.wait(timeout=60) == 0
+    checkpoint = sorted(cluster.checkpoints.glob("checkpoint-*.pt"))[-1]
+    outputs = []
+    for k in range(2):
+        out = cluster.tmp / f"eval-{k}"
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "ctxnav.services.cli",
+                "eval",
+                "--checkpoint",
+                str(checkpoint),
+                "--episodes",
+                "1",
+                "--out-dir",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            env=cluster.env,
+            timeout=300,
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert "| known scenes known targets | Ours |" in done.stdout and "without the Done signal" in done.stdout
+        outputs.append(json.loads((out / "results.jsonl").read_text().splitlines()[-1])["results"])
+    assert outputs[0] == outputs[1]  # fixed episodes and seeded sampling: two evaluations agree

@@ -1,0 +1,193 @@
+"""The evaluator service: follows the learner's weights and keeps reporting how well they search.
+
+Every `every_frames` learned frames it runs the evaluation suite (the paper's three splits, with
+and without Done, on a fixed seeded episode list) and reports per split and room type: success,
+SPL, lost- and done-failure rates and mean episode length, as Prometheus gauges, as JSON lines
+(`results.jsonl`), as a markdown table laid out like the paper's Table I (`table.md`), and as
+trajectory maps and grid heat maps of a few episodes (`pictures/v<version>/`). It also publishes
+each result on the run's evaluation key.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import zenoh
+
+from ctxnav import wire
+from ctxnav.learning.experiment import ExperimentConfig, make_model
+from ctxnav.learning.suite import PAPER_EPISODES, EvalConfig, EvaluationSuite, markdown_table
+from ctxnav.metrics import Metrics
+
+log = logging.getLogger("ctxnav.evaluator")
+
+
+@dataclass(frozen=True)
+class EvaluatorServiceConfig:
+    run: str = "default"
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    metrics_address: str = "127.0.0.1"
+    metrics_port: int = 9102
+    every_frames: int = 500_000  # learned frames between evaluations
+    episodes_per_pair: int = 5  # quick; `full` uses the paper's 250
+    full: bool = False
+    out_dir: str = "runs/default/eval"
+    max_seconds: float | None = None
+    query_timeout: float = 5.0
+
+    def __post_init__(self) -> None:
+        wire.check_name("evaluator.run", self.run)
+        if self.every_frames < 1 or self.episodes_per_pair < 1:
+            raise ValueError("evaluator every_frames and episodes_per_pair must be >= 1")
+
+
+def report(metrics: Metrics, results: dict) -> None:
+    """Evaluation results as the ctxnav_eval_* gauges (per split, room type and Done mode)."""
+    for split, modes in results.items():
+        for mode, summary in modes.items():
+            done = "true" if mode == "done" else "false"
+            for room, m in {"all": summary["overall"], **summary["rooms"]}.items():
+                if not m.get("episodes"):
+                    continue
+                for measure, key in (
+                    ("success", "success"),
+                    ("spl", "spl"),
+                    ("lost_failure", "lost_failure"),
+                    ("done_failure", "done_failure"),
+                    ("episode_length", "mean_length"),
+                ):
+                    metrics.eval[measure].labels(split, room, done).set(m[key])
+
+
+def write_reports(out: Path, version: int, frames: int, results: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "results.jsonl", "a") as f:
+        f.write(json.dumps({"version": version, "frames": frames, "time": time.time(), "results": results}) + "\n")
+    tables = [
+        f"# Evaluation of weights version {version} ({frames} frames)",
+        "",
+        "## With the Done signal (paper Table I)",
+        "",
+        markdown_table(results, mode="done"),
+        "",
+        "## Without the Done signal (paper Table II)",
+        "",
+        markdown_table(results, mode="no_done"),
+        "",
+    ]
+    tmp = out / "table.md.tmp"
+    tmp.write_text("\n".join(tables))
+    tmp.replace(out / "table.md")
+
+
+class EvaluatorService:
+    def __init__(self, config: EvaluatorServiceConfig = EvaluatorServiceConfig()) -> None:
+        self.config = config
+        self.keys = wire.Keys(config.run)
+        self.metrics = Metrics("evaluator")
+        self.drops = wire.DropCounter(log)
+        self.stopping = threading.Event()
+        self._latest: bytes | None = None
+        self._lock = threading.Lock()
+
+    def _on_weights(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self._latest = sample.payload.to_bytes()
+
+    def _take(self) -> wire.WeightsMessage | None:
+        with self._lock:
+            payload, self._latest = self._latest, None
+        if payload is None:
+            return None
+        try:
+            return wire.decode_weight_arrays(payload)
+        except wire.WireError as e:
+            self.drops.drop(wire.WEIGHTS, e)
+            self.metrics.messages_dropped.labels("evaluator", wire.WEIGHTS, e.reason).inc()
+            return None
+
+    def _fetch(self, session: zenoh.Session, key: str) -> bytes | None:
+        delay = 0.5
+        while not self.stopping.is_set():
+            payload = wire.fetch(session, key, self.config.query_timeout)
+            if payload:
+                return payload
+            self.stopping.wait(delay)
+            delay = min(2 * delay, 10.0)
+        return None
+
+    def run(self) -> int:
+        cfg = self.config
+        port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
+        session = wire.open_session(connect=cfg.connect)
+        log.info(
+            "evaluator of run %r; metrics on http://%s:%d/metrics; reports in %s",
+            cfg.run,
+            cfg.metrics_address,
+            port,
+            cfg.out_dir,
+        )
+        try:
+            config_bytes = self._fetch(session, self.keys.config_query)
+            weights = self._fetch(session, self.keys.weights_query)
+            if config_bytes is None or weights is None:
+                return 0
+            with self._lock:
+                self._latest = weights
+            subscriber = session.declare_subscriber(self.keys.weights, self._on_weights)
+            publisher = wire.declare_publisher(session, self.keys.evaluation)
+            self._follow(wire.decode_config(config_bytes), publisher)
+            subscriber.undeclare()
+        finally:
+            session.close()
+        return 0
+
+    def _follow(self, experiment: ExperimentConfig, publisher) -> None:
+        cfg = self.config
+        torch.set_num_threads(1)
+        episodes = PAPER_EPISODES if cfg.full else cfg.episodes_per_pair
+        suite = EvaluationSuite(experiment, EvalConfig(episodes_per_pair=episodes, seed=experiment.seed))
+        model = make_model(experiment)
+        start, last_frames = time.monotonic(), None
+        while not self.stopping.is_set():
+            if cfg.max_seconds is not None and time.monotonic() - start >= cfg.max_seconds:
+                return
+            message = self._take()
+            if message is None or (last_frames is not None and message.frames < last_frames + cfg.every_frames):
+                self.stopping.wait(0.5)
+                continue
+            model.load_state_dict(wire.weights_state_dict(message))
+            self.metrics.weights_version.set(message.version)
+            t0 = time.monotonic()
+            results = suite.evaluate(model, Path(cfg.out_dir) / "pictures" / f"v{message.version}")
+            last_frames = message.frames
+            report(self.metrics, results)
+            write_reports(Path(cfg.out_dir), message.version, message.frames, results)
+            for split, modes in results.items():
+                publisher.put(wire.encode_evaluation(message.version, message.frames, split, modes))
+            done = results.get("unseen_scenes_known_targets", {}).get("done", {}).get("overall", {})
+            log.info(
+                "evaluated version %d (%d frames) in %.0f s: unseen scenes, known targets: success %.1f%%, SPL %.3f",
+                message.version,
+                message.frames,
+                time.monotonic() - t0,
+                100 * done.get("success", 0.0),
+                done.get("spl", 0.0),
+            )
+
+    def stop(self, *_: object) -> None:
+        self.stopping.set()
+
+
+def serve(config: EvaluatorServiceConfig) -> int:
+    service = EvaluatorService(config)
+    signal.signal(signal.SIGTERM, service.stop)
+    signal.signal(signal.SIGINT, service.stop)
+    return service.run()
