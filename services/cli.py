@@ -120,9 +120,9 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from ctxnav.benchmarks import learning, world
+    from ctxnav.benchmarks import learning, throughput, world
 
-    suite = {"world": world, "learning": learning}[args.suite]
+    suite = {"world": world, "learning": learning, "throughput": throughput}[args.suite]
     result = suite.run(quick=args.quick)
     print(suite.table(result))
     if args.json:
@@ -404,7 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks: print a table, optionally write JSON")
     p.add_argument(
         "suite",
-        choices=["world", "learning"],
+        choices=["world", "learning", "throughput"],
         help="world: scenes, renders, steps, cache; learning: context grid, policy inference, learner updates",
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")

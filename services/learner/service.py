@@ -198,6 +198,7 @@ class LearnerService:
 
     def run(self) -> int:
         cfg = self.config
+        torch.set_num_threads(1)  # small networks: one thread is fastest and leaves the cores to actors
         port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
         session = wire.open_session(cfg.listen, cfg.connect)
         log.info(

@@ -42,10 +42,10 @@ class RolloutCollector:
             inputs = {name: v[None] for name, v in to_tensors(obs_steps[-1]).items()}
             start_mask = torch.from_numpy(starts[-1])[None]
             logits, _, self.state = self.model(inputs, self.state, start_mask)
-            dist = torch.distributions.Categorical(logits=logits[0])
-            action = torch.multinomial(dist.probs, 1, generator=self.generator)[:, 0]
-            actions[t] = action.numpy()
-            logps[t] = dist.log_prob(action).numpy()
+            log_probs = torch.log_softmax(logits[0], dim=-1)
+            action = torch.multinomial(log_probs.exp(), 1, generator=self.generator)
+            actions[t] = action[:, 0].numpy()
+            logps[t] = log_probs.gather(1, action)[:, 0].numpy()
             rewards[t], dones[t], ended = self.vec.step(actions[t])
             finished.extend(ended)
             obs_steps.append(self.vec.observe())

@@ -1,0 +1,222 @@
+"""`ctxnav bench throughput`: frames/s the learner consumes with 1 and 2 actor processes, the
+cost of each stage per frame, and the memory of an actor process.
+
+The cluster runs as real processes on Zenoh over loopback (learner + N actors, evaluator idle:
+not started), `ours_grid` on two kitchen train scenes at the default 400x300 with warm caches.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+
+import numpy as np
+import torch
+from prometheus_client.parser import text_string_to_metric_families
+
+from ctxnav import wire
+from ctxnav.context.grid import GridConfig
+from ctxnav.learning.collect import RolloutCollector
+from ctxnav.learning.experiment import ExperimentConfig, build_scenes, load_inputs, make_model, make_sampler, make_vec
+from ctxnav.learning.learner import Learner
+from ctxnav.learning.rollout import concatenate
+from ctxnav.world.cache import default_cache_dir
+from ctxnav.world.precompute import precompute
+from ctxnav.world.scene import WorldConfig
+
+EXPERIMENT = ["--rooms", "kitchen", "--indices", "0-1", "--targets", "Microwave,CoffeeMachine", "--model", "ours_grid"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _frames(port: int) -> float:
+    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=2).read().decode()
+    for family in text_string_to_metric_families(text):
+        for s in family.samples:
+            if s.name == "ctxnav_env_frames_total":
+                return s.value
+    return 0.0
+
+
+def _rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def end_to_end(actors: int, seconds: float, warmup: float) -> dict:
+    """Learner + `actors` actor processes; frames/s the learner learned from, after warm-up."""
+    zport, lport = _free_port(), _free_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    with tempfile.TemporaryDirectory() as tmp:
+        py = [sys.executable, "-m"]
+        procs = [
+            subprocess.Popen(
+                [
+                    *py,
+                    "ctxnav.services.learner",
+                    "--listen",
+                    endpoint,
+                    "--metrics-port",
+                    str(lport),
+                    "--checkpoint-dir",
+                    tmp,
+                    *EXPERIMENT,
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        ]
+        procs += [
+            subprocess.Popen(
+                [*py, "ctxnav.services.actor", "--connect", endpoint, "--actor-id", f"bench-{i}"],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            for i in range(actors)
+        ]
+        try:
+            deadline = time.monotonic() + 180
+            while time.monotonic() < deadline:
+                try:
+                    if _frames(lport) > 0:
+                        break
+                except OSError:
+                    pass
+                time.sleep(0.5)
+            time.sleep(warmup)
+            f0, t0 = _frames(lport), time.monotonic()
+            time.sleep(seconds)
+            f1, t1 = _frames(lport), time.monotonic()
+            rss = [_rss_mb(p.pid) for p in procs[1:]]
+            learner_rss = _rss_mb(procs[0].pid)
+        finally:
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                p.wait(timeout=60)
+    return {
+        "actors": actors,
+        "frames_per_s": (f1 - f0) / (t1 - t0),
+        "seconds": t1 - t0,
+        "actor_rss_mb": float(np.mean(rss)),
+        "learner_rss_mb": learner_rss,
+    }
+
+
+def stages(rollouts: int = 200) -> dict:
+    """Per-frame cost of each stage, in microseconds, measured in one process."""
+    torch.set_num_threads(1)
+    exp = ExperimentConfig(
+        room_types=("kitchen",),
+        scene_indices=(0, 1),
+        targets=("Microwave", "CoffeeMachine"),
+        world=WorldConfig(cache_dir=str(default_cache_dir())),
+    )
+    scenes = build_scenes(exp)
+    inputs = load_inputs(exp, scenes)
+    model = make_model(exp, inputs)
+    vec = make_vec(exp, inputs, make_sampler(exp, scenes).sample, exp.num_envs)
+    collector = RolloutCollector(vec, model, exp.learner.rollout_length)
+    t0 = time.perf_counter()
+    batch = [collector.collect(0) for _ in range(rollouts)]
+    act = time.perf_counter() - t0
+    frames = sum(r.frames for r, _ in batch)
+    # acting split into its parts: env step + grid (VecSearch.step) and inference (the rest)
+    actions = np.zeros(exp.num_envs, np.int64)
+    t0 = time.perf_counter()
+    for _ in range(rollouts * exp.learner.rollout_length):
+        actions[:] = np.random.randint(0, 8, exp.num_envs)
+        vec.step(actions)
+        vec.observe()
+    env_grid = time.perf_counter() - t0
+    payloads = []
+    t0 = time.perf_counter()
+    for r, eps in batch:
+        payloads.append(wire.encode_rollout("bench", r, eps))
+    encode = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    decoded = [wire.decode_rollout(p).rollout for p in payloads]
+    decode = time.perf_counter() - t0
+    inbox: queue.Queue = queue.Queue()
+    port = _free_port()
+    a = wire.open_session(listen=[f"tcp/127.0.0.1:{port}"])
+    b = wire.open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    try:
+        sub = a.declare_subscriber("bench/rollouts", lambda s: inbox.put(len(s.payload)))
+        pub = wire.declare_publisher(b, "bench/rollouts")
+        while not pub.matching_status.matching:
+            time.sleep(0.05)
+        t0 = time.perf_counter()
+        for p in payloads:
+            pub.put(p)
+        for _ in payloads:
+            inbox.get(timeout=30)
+        transfer = time.perf_counter() - t0
+        sub.undeclare()
+    finally:
+        b.close()
+        a.close()
+    learner = Learner(model, exp.learner)
+    t0 = time.perf_counter()
+    for k in range(0, len(decoded), 2):
+        learner.update(concatenate(decoded[k : k + 2]))
+    update = time.perf_counter() - t0
+    us = 1e6 / frames
+    return {
+        "frames": frames,
+        "rollout_kb": len(payloads[0]) / 1024,
+        "act_us": act * us,
+        "env_and_grid_us": env_grid * us,
+        "inference_us": (act - env_grid) * us,
+        "encode_us": encode * us,
+        "decode_us": decode * us,
+        "zenoh_us": transfer * us,
+        "update_us": update * us,
+    }
+
+
+def run(quick: bool = False) -> dict:
+    world = WorldConfig(cache_dir=str(default_cache_dir()))
+    precompute([("kitchen", 0), ("kitchen", 1)], world, workers=os.cpu_count() or 1)
+    seconds, warmup = (15.0, 10.0) if quick else (40.0, 20.0)
+    return {
+        "stages": stages(50 if quick else 200),
+        "end_to_end": [end_to_end(n, seconds, warmup) for n in (1, 2)],
+        "grid": GridConfig().size,
+    }
+
+
+def table(result: dict) -> str:
+    s = result["stages"]
+    lines = [
+        f"per-frame cost of each stage (one process, {s['frames']} frames, rollout message {s['rollout_kb']:.0f} kB):"
+    ]
+    for key, label in (
+        ("env_and_grid_us", "env step + context grid"),
+        ("inference_us", "policy inference"),
+        ("encode_us", "serialise (msgpack)"),
+        ("decode_us", "deserialise + validate"),
+        ("zenoh_us", "Zenoh transfer (loopback, BLOCK)"),
+        ("update_us", "learner update"),
+    ):
+        lines.append(f"  {label:<34} {s[key]:8.1f} us/frame  ({1e6 / max(s[key], 1e-9):9.0f} frames/s)")
+    lines += ["", "end to end (learner + actors as processes, evaluator idle):"]
+    for e in result["end_to_end"]:
+        lines.append(
+            f"  {e['actors']} actor(s): {e['frames_per_s']:.0f} frames/s learned from;"
+            f" actor RSS {e['actor_rss_mb']:.0f} MB, learner RSS {e['learner_rss_mb']:.0f} MB"
+        )
+    return "\n".join(lines)
