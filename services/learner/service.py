@@ -44,7 +44,8 @@ class LearnerServiceConfig:
     checkpoint_seconds: float = 120.0  # Sample Factory's default interval
     keep_checkpoints: int = 3
     broadcast_every: int = 4  # updates between weight broadcasts
-    inbox_size: int = 64  # rollouts waiting to be learned from; beyond this the oldest is dropped
+    inbox_size: int = 16  # rollouts waiting to be learned from; beyond this the oldest is dropped. Small, so
+    # that what is learned from stays within max_policy_lag versions of the current weights
     rollouts_per_update: int = 2  # rollouts concatenated into one update when available
     max_seconds: float | None = None  # stop after this long (None: at the frame budget)
 

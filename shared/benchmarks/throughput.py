@@ -172,7 +172,9 @@ def stages(rollouts: int = 200) -> dict:
     learner = Learner(model, exp.learner)
     t0 = time.perf_counter()
     for k in range(0, len(decoded), 2):
-        learner.update(concatenate(decoded[k : k + 2]))
+        both = concatenate(decoded[k : k + 2])
+        both.policy_version = learner.version  # as fresh as in a running cluster: none is dropped as stale
+        learner.update(both)
     update = time.perf_counter() - t0
     us = 1e6 / frames
     return {
