@@ -231,8 +231,13 @@ def _add_learner_args(p: argparse.ArgumentParser) -> None:
 
     g = p.add_argument_group("learner service")
     g.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
-    g.add_argument("--listen", nargs="+", default=list(C.listen), help="Zenoh endpoints to listen on")
+    g.add_argument(
+        "--listen",
+        nargs="+",
+        help=f"Zenoh endpoints to listen on (default {C.listen[0]}, or the --zenoh-config file's)",
+    )
     g.add_argument("--connect", nargs="*", default=list(C.connect), help="Zenoh endpoints to connect to")
+    g.add_argument("--zenoh-config", help="a Zenoh json5 config (TLS, access control; see deploy/zenoh/)")
     g.add_argument("--metrics-address", default=C.metrics_address)
     g.add_argument("--metrics-port", type=int, default=C.metrics_port, help="0: any free port")
     g.add_argument("--checkpoint-dir", default=C.checkpoint_dir)
@@ -242,12 +247,17 @@ def _add_learner_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-seconds", type=float, help="stop after this long")
 
 
+def _endpoints(given: list[str] | None, zenoh_config: str | None, default: tuple[str, ...]) -> tuple[str, ...]:
+    """Endpoints from the flag; else the Zenoh config file's (none here); else the default."""
+    return tuple(given) if given else (() if zenoh_config else default)
+
+
 def cmd_learner(args: argparse.Namespace) -> int:
     from ctxnav.services.learner.service import LearnerServiceConfig, serve
 
     config = LearnerServiceConfig(
         run=args.run,
-        listen=tuple(args.listen),
+        listen=_endpoints(args.listen, args.zenoh_config, LearnerServiceConfig.listen),
         connect=tuple(args.connect),
         metrics_address=args.metrics_address,
         metrics_port=args.metrics_port,
@@ -255,6 +265,7 @@ def cmd_learner(args: argparse.Namespace) -> int:
         checkpoint_seconds=args.checkpoint_seconds,
         keep_checkpoints=args.keep_checkpoints,
         broadcast_every=args.broadcast_every,
+        zenoh_config=args.zenoh_config,
         max_seconds=args.max_seconds,
     )
     return serve(_experiment(args), config)
@@ -264,7 +275,13 @@ def _add_actor_args(p: argparse.ArgumentParser) -> None:
     from ctxnav.services.actor.service import ActorServiceConfig as C
 
     p.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
-    p.add_argument("--connect", nargs="+", default=list(C.connect), help="the learner's (or a router's) endpoints")
+    p.add_argument(
+        "--connect",
+        nargs="+",
+        help=f"the learner's (or a router's) endpoints (default {C.connect[0]}, or the --zenoh-config file's)",
+    )
+    p.add_argument("--zenoh-config", help="a Zenoh json5 config (TLS, access control; see deploy/zenoh/)")
+    p.add_argument("--cache-dir", help="scene caches on this host (default $CTXNAV_CACHE or ~/.cache/ctxnav)")
     p.add_argument("--actor-id", default=C.actor_id, help="default <host>-<pid>")
     p.add_argument("--num-envs", type=int, help="episode slots (default: the run config's)")
     p.add_argument("--seed", type=int, help="default: derived from the actor id")
@@ -279,13 +296,15 @@ def cmd_actor(args: argparse.Namespace) -> int:
     return serve(
         ActorServiceConfig(
             run=args.run,
-            connect=tuple(args.connect),
+            connect=_endpoints(args.connect, args.zenoh_config, ActorServiceConfig.connect),
             actor_id=args.actor_id,
             num_envs=args.num_envs,
             seed=args.seed,
             metrics_address=args.metrics_address,
             metrics_port=args.metrics_port,
             max_seconds=args.max_seconds,
+            zenoh_config=args.zenoh_config,
+            cache_dir=args.cache_dir,
         )
     )
 
@@ -294,7 +313,13 @@ def _add_evaluator_args(p: argparse.ArgumentParser) -> None:
     from ctxnav.services.evaluator.service import EvaluatorServiceConfig as C
 
     p.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
-    p.add_argument("--connect", nargs="+", default=list(C.connect), help="the learner's (or a router's) endpoints")
+    p.add_argument(
+        "--connect",
+        nargs="+",
+        help=f"the learner's (or a router's) endpoints (default {C.connect[0]}, or the --zenoh-config file's)",
+    )
+    p.add_argument("--zenoh-config", help="a Zenoh json5 config (TLS, access control; see deploy/zenoh/)")
+    p.add_argument("--cache-dir", help="scene caches on this host (default $CTXNAV_CACHE or ~/.cache/ctxnav)")
     p.add_argument("--metrics-address", default=C.metrics_address)
     p.add_argument("--metrics-port", type=int, default=C.metrics_port, help="0: any free port")
     p.add_argument("--every-frames", type=int, default=C.every_frames, help="learned frames between evaluations")
@@ -310,7 +335,7 @@ def cmd_evaluator(args: argparse.Namespace) -> int:
     return serve(
         EvaluatorServiceConfig(
             run=args.run,
-            connect=tuple(args.connect),
+            connect=_endpoints(args.connect, args.zenoh_config, EvaluatorServiceConfig.connect),
             metrics_address=args.metrics_address,
             metrics_port=args.metrics_port,
             every_frames=args.every_frames,
@@ -318,6 +343,8 @@ def cmd_evaluator(args: argparse.Namespace) -> int:
             full=args.full,
             out_dir=args.out_dir,
             max_seconds=args.max_seconds,
+            zenoh_config=args.zenoh_config,
+            cache_dir=args.cache_dir,
         )
     )
 

@@ -61,8 +61,9 @@ import math
 import re
 import threading
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from types import MappingProxyType
 from typing import Any, NoReturn
 
@@ -174,8 +175,9 @@ class DropCounter:
     peer that sends garbage in a loop cannot flood the log. Safe to call from Zenoh threads.
     """
 
-    def __init__(self, logger: logging.Logger = log) -> None:
+    def __init__(self, logger: logging.Logger = log, on_drop: Callable[[str, str], None] | None = None) -> None:
         self._log = logger
+        self._on_drop = on_drop  # e.g. a Prometheus counter's inc, called with (kind, reason)
         self._counts: Counter[tuple[str, str]] = Counter()
         self._lock = threading.Lock()
 
@@ -184,6 +186,8 @@ class DropCounter:
         with self._lock:
             self._counts[key] += 1
             first = self._counts[key] == 1
+        if self._on_drop is not None:
+            self._on_drop(kind, error.reason)
         if first:
             self._log.warning("dropped a %s message (%s): %s (more of these: debug log)", kind, error.reason, error)
         else:
@@ -527,24 +531,49 @@ def _brief(value: Any) -> str:
 # ---- Zenoh ------------------------------------------------------------------------------------
 
 
-def session_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
-    """Peer mode, multicast scouting off, exactly the given endpoints (e.g. "tcp/127.0.0.1:7447")."""
+def session_config(
+    listen: Sequence[str] = (), connect: Sequence[str] = (), config_file: str | Path | None = None
+) -> zenoh.Config:
+    """Peer mode, multicast scouting off, exactly the given endpoints (e.g. "tcp/127.0.0.1:7447").
+
+    With `config_file` (a Zenoh json5 config, e.g. deploy/zenoh/tls-peer.json5 for TLS and access
+    control) the file is the base: it keeps what it sets, the endpoints given here replace its
+    own, and whatever it leaves at Zenoh's default gets ours (peer mode, no multicast scouting,
+    no listener: Zenoh's own default would listen on every interface).
+    """
     for name, endpoints in (("listen", listen), ("connect", connect)):
         if isinstance(endpoints, str):
             raise TypeError(f"{name} must be a list of endpoints, got the string {endpoints!r}")
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if config_file is None:
+        config = zenoh.Config()
+    else:
+        try:
+            config = zenoh.Config.from_file(str(config_file))
+        except zenoh.ZError as error:  # not a ValueError: say which file, in the project's error type
+            raise ValueError(f"zenoh config {config_file}: {error}") from None
+    defaults = zenoh.Config()
+
+    def ours(key: str, given: bool = False) -> bool:
+        return config_file is None or given or config.get_json(key) == defaults.get_json(key)
+
+    if ours("mode"):
+        config.insert_json5("mode", '"peer"')
+    if ours("scouting/multicast/enabled"):
+        config.insert_json5("scouting/multicast/enabled", "false")
+    if ours("listen/endpoints", bool(listen)):
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if ours("connect/endpoints", bool(connect)):
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     return config
 
 
-def open_session(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Session:
+def open_session(
+    listen: Sequence[str] = (), connect: Sequence[str] = (), config_file: str | Path | None = None
+) -> zenoh.Session:
     """A peer session. Give the rendezvous service `listen` and the others `connect` (plus
     `listen=["tcp/<own address>:0"]` where they talk to each other, see the module docstring).
     Close it when done: that undeclares everything it declared."""
-    return zenoh.open(session_config(listen, connect))
+    return zenoh.open(session_config(listen, connect, config_file))
 
 
 def declare_publisher(session: zenoh.Session, key: str, reliable_block: bool = True) -> zenoh.Publisher:
@@ -553,6 +582,22 @@ def declare_publisher(session: zenoh.Session, key: str, reliable_block: bool = T
     message. BLOCK makes the sender wait instead. Publishers are reliable by default either way."""
     congestion = zenoh.CongestionControl.BLOCK if reliable_block else zenoh.CongestionControl.DROP
     return session.declare_publisher(key, congestion_control=congestion)
+
+
+def fetch_with_retry(
+    session: zenoh.Session, key: str, stop: threading.Event, what: str, timeout: float = 5.0, max_backoff: float = 10.0
+) -> bytes | None:
+    """`fetch` until it answers, waiting 0.5 s, 1 s, 2 s ... (at most `max_backoff`) in between:
+    how late joiners wait for a learner that is not up yet. None if `stop` is set meanwhile."""
+    delay = 0.5
+    while not stop.is_set():
+        payload = fetch(session, key, timeout)
+        if payload:
+            return payload
+        log.info("no %s on %s yet; retrying in %.1f s", what, key, delay)
+        stop.wait(delay)
+        delay = min(2 * delay, max_backoff)
+    return None
 
 
 def fetch(session: zenoh.Session, key: str, timeout: float = 5.0) -> bytes | None:

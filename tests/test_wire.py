@@ -498,3 +498,20 @@ def test_liveliness_tokens_tell_the_learner_which_actors_are_alive(two_sessions)
     token.undeclare()
     sample = alive.get(timeout=10)
     assert (str(sample.key_expr), sample.kind) == (keys.actor_alive("actor-7"), zenoh.SampleKind.DELETE)
+
+
+def test_deploy_zenoh_configs_load_and_take_our_endpoints():
+    """Every committed deploy/zenoh/*.json5 is a valid Zenoh config; endpoints given override it."""
+    import json
+    from pathlib import Path
+
+    files = sorted((Path(__file__).parent.parent / "deploy" / "zenoh").glob("*.json5"))
+    assert len(files) >= 5
+    for path in files:
+        config = wire.session_config(connect=["tcp/127.0.0.1:7999"], config_file=path)
+        assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7999"]
+        assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    bare = wire.session_config()
+    assert json.loads(bare.get_json("listen/endpoints")) == [] and json.loads(bare.get_json("mode")) == "peer"
+    with pytest.raises(ValueError, match="zenoh config"):
+        wire.session_config(config_file=files[0].parent / "missing.json5")

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
 import socket
 import threading
 import time
@@ -24,7 +23,16 @@ import zenoh
 
 from ctxnav import wire
 from ctxnav.learning.collect import RolloutCollector
-from ctxnav.learning.experiment import ExperimentConfig, build_scenes, load_inputs, make_model, make_sampler, make_vec
+from ctxnav.learning.experiment import (
+    ExperimentConfig,
+    build_scenes,
+    load_inputs,
+    make_model,
+    make_sampler,
+    make_vec,
+    with_local_cache,
+)  # fmt: skip
+from ctxnav.lifecycle import serve_until_signal
 from ctxnav.metrics import Metrics
 
 log = logging.getLogger("ctxnav.actor")
@@ -37,6 +45,10 @@ class ActorServiceConfig:
     actor_id: str = ""  # "" -> <host>-<pid>
     num_envs: int | None = None  # episode slots; None: the run config's
     seed: int | None = None  # None: derived from the actor id, so actors explore differently
+    zenoh_config: str | None = None  # a Zenoh json5 file (TLS, access control); `connect` overrides its endpoints
+    cache_dir: str | None = (
+        None  # scene caches on this host; None: $CTXNAV_CACHE or ~/.cache/ctxnav (not the learner's)
+    )
     metrics_address: str = "127.0.0.1"
     metrics_port: int = 0  # 0: any free port (several actors per host)
     max_seconds: float | None = None
@@ -61,22 +73,13 @@ class ActorService:
         wire.check_name("actor id", self.actor_id)
         self.keys = wire.Keys(config.run)
         self.metrics = Metrics("actor")
-        self.drops = wire.DropCounter(log)
+        self.drops = wire.DropCounter(
+            log, lambda kind, reason: self.metrics.messages_dropped.labels("actor", kind, reason).inc()
+        )
         self.stopping = threading.Event()
         self._latest: bytes | None = None
         self._latest_lock = threading.Lock()
         self.version = -1
-
-    def _fetch(self, session: zenoh.Session, key: str, what: str) -> bytes | None:
-        delay = 0.5
-        while not self.stopping.is_set():
-            payload = wire.fetch(session, key, self.config.query_timeout)
-            if payload:
-                return payload
-            log.info("no %s from a learner yet; retrying in %.1f s", what, delay)
-            self.stopping.wait(delay)
-            delay = min(delay * 2, self.config.max_backoff)
-        return None
 
     def _on_weights(self, sample: zenoh.Sample) -> None:
         with self._latest_lock:
@@ -89,7 +92,6 @@ class ActorService:
             message = wire.decode_weights(payload)
         except wire.WireError as e:
             self.drops.drop(wire.WEIGHTS, e)
-            self.metrics.messages_dropped.labels("actor", wire.WEIGHTS, e.reason).inc()
             return
         version, _, state = message
         if version == self.version:
@@ -99,7 +101,6 @@ class ActorService:
         except RuntimeError as e:  # weights of another model: keep acting on the ones we have
             error = wire.WireError("bad_field", f"weights do not fit this run's model: {e}")
             self.drops.drop(wire.WEIGHTS, error)
-            self.metrics.messages_dropped.labels("actor", wire.WEIGHTS, error.reason).inc()
             return
         if version < self.version:
             log.info(
@@ -111,7 +112,7 @@ class ActorService:
     def run(self) -> int:
         cfg = self.config
         port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
-        session = wire.open_session(connect=cfg.connect)
+        session = wire.open_session(connect=cfg.connect, config_file=cfg.zenoh_config)
         log.info(
             "actor %s of run %r connecting to %s; metrics on http://%s:%d/metrics",
             self.actor_id,
@@ -121,11 +122,15 @@ class ActorService:
             port,
         )
         try:
-            config_bytes = self._fetch(session, self.keys.config_query, "run config")
-            weights = self._fetch(session, self.keys.weights_query, "weights")
+            config_bytes = wire.fetch_with_retry(
+                session, self.keys.config_query, self.stopping, "run config", cfg.query_timeout, cfg.max_backoff
+            )
+            weights = wire.fetch_with_retry(
+                session, self.keys.weights_query, self.stopping, "weights", cfg.query_timeout, cfg.max_backoff
+            )
             if config_bytes is None or weights is None:
                 return 0  # asked to stop while waiting
-            experiment = wire.decode_config(config_bytes)
+            experiment = with_local_cache(wire.decode_config(config_bytes), cfg.cache_dir)
             self._act(session, experiment, weights)
         finally:
             session.close()
@@ -172,7 +177,4 @@ class ActorService:
 
 
 def serve(config: ActorServiceConfig) -> int:
-    service = ActorService(config)
-    signal.signal(signal.SIGTERM, service.stop)
-    signal.signal(signal.SIGINT, service.stop)
-    return service.run()
+    return serve_until_signal(ActorService(config))

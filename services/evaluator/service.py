@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -22,8 +21,9 @@ import torch
 import zenoh
 
 from ctxnav import wire
-from ctxnav.learning.experiment import ExperimentConfig, make_model
+from ctxnav.learning.experiment import ExperimentConfig, make_model, with_local_cache
 from ctxnav.learning.suite import PAPER_EPISODES, EvalConfig, EvaluationSuite, markdown_table
+from ctxnav.lifecycle import serve_until_signal
 from ctxnav.metrics import Metrics
 
 log = logging.getLogger("ctxnav.evaluator")
@@ -33,6 +33,10 @@ log = logging.getLogger("ctxnav.evaluator")
 class EvaluatorServiceConfig:
     run: str = "default"
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    zenoh_config: str | None = None  # a Zenoh json5 file (TLS, access control); `connect` overrides its endpoints
+    cache_dir: str | None = (
+        None  # scene caches on this host; None: $CTXNAV_CACHE or ~/.cache/ctxnav (not the learner's)
+    )
     metrics_address: str = "127.0.0.1"
     metrics_port: int = 9102
     every_frames: int = 500_000  # learned frames between evaluations
@@ -92,7 +96,9 @@ class EvaluatorService:
         self.config = config
         self.keys = wire.Keys(config.run)
         self.metrics = Metrics("evaluator")
-        self.drops = wire.DropCounter(log)
+        self.drops = wire.DropCounter(
+            log, lambda kind, reason: self.metrics.messages_dropped.labels("evaluator", kind, reason).inc()
+        )
         self.stopping = threading.Event()
         self._latest: bytes | None = None
         self._lock = threading.Lock()
@@ -110,23 +116,12 @@ class EvaluatorService:
             return wire.decode_weight_arrays(payload)
         except wire.WireError as e:
             self.drops.drop(wire.WEIGHTS, e)
-            self.metrics.messages_dropped.labels("evaluator", wire.WEIGHTS, e.reason).inc()
             return None
-
-    def _fetch(self, session: zenoh.Session, key: str) -> bytes | None:
-        delay = 0.5
-        while not self.stopping.is_set():
-            payload = wire.fetch(session, key, self.config.query_timeout)
-            if payload:
-                return payload
-            self.stopping.wait(delay)
-            delay = min(2 * delay, 10.0)
-        return None
 
     def run(self) -> int:
         cfg = self.config
         port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
-        session = wire.open_session(connect=cfg.connect)
+        session = wire.open_session(connect=cfg.connect, config_file=cfg.zenoh_config)
         log.info(
             "evaluator of run %r; metrics on http://%s:%d/metrics; reports in %s",
             cfg.run,
@@ -135,15 +130,19 @@ class EvaluatorService:
             cfg.out_dir,
         )
         try:
-            config_bytes = self._fetch(session, self.keys.config_query)
-            weights = self._fetch(session, self.keys.weights_query)
+            config_bytes = wire.fetch_with_retry(
+                session, self.keys.config_query, self.stopping, "run config", cfg.query_timeout
+            )
+            weights = wire.fetch_with_retry(
+                session, self.keys.weights_query, self.stopping, "weights", cfg.query_timeout
+            )
             if config_bytes is None or weights is None:
                 return 0
             with self._lock:
                 self._latest = weights
             subscriber = session.declare_subscriber(self.keys.weights, self._on_weights)
             publisher = wire.declare_publisher(session, self.keys.evaluation)
-            self._follow(wire.decode_config(config_bytes), publisher)
+            self._follow(with_local_cache(wire.decode_config(config_bytes), cfg.cache_dir), publisher)
             subscriber.undeclare()
         finally:
             session.close()
@@ -187,7 +186,4 @@ class EvaluatorService:
 
 
 def serve(config: EvaluatorServiceConfig) -> int:
-    service = EvaluatorService(config)
-    signal.signal(signal.SIGTERM, service.stop)
-    signal.signal(signal.SIGINT, service.stop)
-    return service.run()
+    return serve_until_signal(EvaluatorService(config))

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ from ctxnav.learning.checkpoint import load_latest, save_checkpoint
 from ctxnav.learning.experiment import ExperimentConfig, make_model, model_config
 from ctxnav.learning.learner import Learner
 from ctxnav.learning.rollout import concatenate
+from ctxnav.lifecycle import serve_until_signal
 from ctxnav.metrics import Metrics
 
 log = logging.getLogger("ctxnav.learner")
@@ -38,6 +38,7 @@ class LearnerServiceConfig:
     run: str = "default"  # key expressions live under ctxnav/<run>/
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)  # the rendezvous endpoint actors connect to
     connect: tuple[str, ...] = ()  # e.g. a zenohd router, if the deployment uses one
+    zenoh_config: str | None = None  # a Zenoh json5 file (TLS, access control); the endpoints above override it
     metrics_address: str = "127.0.0.1"
     metrics_port: int = 9100  # /metrics; 0 picks a free port
     checkpoint_dir: str = "runs/default/checkpoints"
@@ -89,7 +90,9 @@ class LearnerService:
         self.config = config
         self.keys = wire.Keys(config.run)
         self.metrics = Metrics("learner")
-        self.drops = wire.DropCounter(log)
+        self.drops = wire.DropCounter(
+            log, lambda kind, reason: self.metrics.messages_dropped.labels("learner", kind, reason).inc()
+        )
         self.model_config = model_config(experiment)
         self.model = make_model(experiment)
         self.learner = Learner(self.model, experiment.learner)
@@ -167,7 +170,6 @@ class LearnerService:
                 message = wire.decode_rollout(payload)
             except wire.WireError as e:
                 self.drops.drop(wire.ROLLOUT, e)
-                self.metrics.messages_dropped.labels("learner", wire.ROLLOUT, e.reason).inc()
                 self.metrics.rollouts_dropped.labels("invalid").inc()
                 continue
             self.metrics.rollouts_received.inc()
@@ -201,7 +203,7 @@ class LearnerService:
         cfg = self.config
         torch.set_num_threads(1)  # small networks: one thread is fastest and leaves the cores to actors
         port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
-        session = wire.open_session(cfg.listen, cfg.connect)
+        session = wire.open_session(cfg.listen, cfg.connect, cfg.zenoh_config)
         log.info(
             "learner of run %r on %s, metrics on http://%s:%d/metrics",
             cfg.run,
@@ -266,7 +268,4 @@ class LearnerService:
 
 
 def serve(experiment: ExperimentConfig, config: LearnerServiceConfig) -> int:
-    service = LearnerService(experiment, config)
-    signal.signal(signal.SIGTERM, service.stop)
-    signal.signal(signal.SIGINT, service.stop)
-    return service.run()
+    return serve_until_signal(LearnerService(experiment, config))

@@ -16,6 +16,7 @@ from ctxnav.learning.vec_env import VecSearch
 from ctxnav.models.features import BACKBONES, FeatureConfig, FeatureExtractor, scene_features
 from ctxnav.models.policies import ModelConfig, build_model
 from ctxnav.progress import Progress
+from ctxnav.world.cache import default_cache_dir
 from ctxnav.world.classes import ROOM_TYPES, check_room_type, get_class
 from ctxnav.world.rooms import Splits
 from ctxnav.world.scene import Scene, WorldConfig
@@ -58,6 +59,13 @@ class ExperimentConfig:
         if isinstance(self.targets, str):
             return self.targets
         return {room: tuple(self.targets) for room in self.room_types}
+
+
+def with_local_cache(config: ExperimentConfig, cache_dir: str | None = None) -> ExperimentConfig:
+    """The run config with this host's scene cache: a config from another host names that host's
+    folder. None: `default_cache_dir()` here; "none": no disk cache."""
+    cache = cache_dir or str(default_cache_dir())
+    return replace(config, world=replace(config.world, cache_dir=None if cache.lower() == "none" else cache))
 
 
 @dataclass
