@@ -12,6 +12,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
@@ -148,6 +149,38 @@ def test_learner_and_two_actors_train_and_recover_from_faults(cluster):
     )
     assert metric(a1, "ctxnav_env_frames_total", service="actor") > 0
     assert metric(lp, "ctxnav_rollouts_received_total") > 0
+
+    # junk on the weights key reaches the actors: dropped and counted there, and they act on.
+    # (Peers do not forward: this session listens too, so gossip links the actors to it.)
+    session = wire.open_session(connect=[cluster.endpoint], listen=["tcp/127.0.0.1:0"])
+    try:
+        junk = wire.declare_publisher(session, wire.Keys("default").weights)
+        wait_for("a route to the actors", lambda: junk.matching_status.matching, procs=procs)
+        bad = [
+            b"\x92not weights",
+            wire.encode_weight_arrays(10**6, {"name": "ours_grid"}, {"w": np.ones(2, np.float32)}),
+        ]
+
+        def dropped(port):
+            return sum(
+                v
+                for (n, lab), v in scrape(port).items()
+                if n == "ctxnav_messages_dropped_total" and dict(lab).get("kind") == "weights"
+            )
+
+        def sent_and_dropped():
+            # actors keep only the newest weights message, and the learner broadcasts often: resend
+            for payload in bad:
+                junk.put(payload)
+            return dropped(a1) >= 1 and dropped(a2) >= 1
+
+        wait_for("weights junk dropped", sent_and_dropped, procs=procs)
+    finally:
+        session.close()
+    frames = metric(a1, "ctxnav_env_frames_total", service="actor")
+    wait_for(
+        "the actor acting on", lambda: metric(a1, "ctxnav_env_frames_total", service="actor") > frames, procs=procs
+    )
 
     # kill -9 one actor: its liveliness goes away and the learner keeps training
     actors[0].kill()
