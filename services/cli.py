@@ -271,9 +271,8 @@ def cmd_learner(args: argparse.Namespace) -> int:
     return serve(_experiment(args), config)
 
 
-def _add_actor_args(p: argparse.ArgumentParser) -> None:
-    from ctxnav.services.actor.service import ActorServiceConfig as C
-
+def _add_peer_args(p: argparse.ArgumentParser, C) -> None:  # noqa: N803 - the service's config class
+    """The flags actors and the evaluator share: which run, how to reach it, where to cache, metrics."""
     p.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
     p.add_argument(
         "--connect",
@@ -282,12 +281,20 @@ def _add_actor_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--zenoh-config", help="a Zenoh json5 config (TLS, access control; see deploy/zenoh/)")
     p.add_argument("--cache-dir", help="scene caches on this host (default $CTXNAV_CACHE or ~/.cache/ctxnav)")
+    p.add_argument("--metrics-address", default=C.metrics_address, help="default 127.0.0.1")
+    p.add_argument(
+        "--metrics-port", type=int, default=C.metrics_port, help=f"default {C.metrics_port} (0: any free port)"
+    )
+    p.add_argument("--max-seconds", type=float, help="stop after this long")
+
+
+def _add_actor_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.actor.service import ActorServiceConfig as C
+
+    _add_peer_args(p, C)
     p.add_argument("--actor-id", default=C.actor_id, help="default <host>-<pid>")
     p.add_argument("--num-envs", type=int, help="episode slots (default: the run config's)")
     p.add_argument("--seed", type=int, help="default: derived from the actor id")
-    p.add_argument("--metrics-address", default=C.metrics_address)
-    p.add_argument("--metrics-port", type=int, default=C.metrics_port, help="0 (default): any free port")
-    p.add_argument("--max-seconds", type=float, help="stop after this long")
 
 
 def cmd_actor(args: argparse.Namespace) -> int:
@@ -312,21 +319,11 @@ def cmd_actor(args: argparse.Namespace) -> int:
 def _add_evaluator_args(p: argparse.ArgumentParser) -> None:
     from ctxnav.services.evaluator.service import EvaluatorServiceConfig as C
 
-    p.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
-    p.add_argument(
-        "--connect",
-        nargs="+",
-        help=f"the learner's (or a router's) endpoints (default {C.connect[0]}, or the --zenoh-config file's)",
-    )
-    p.add_argument("--zenoh-config", help="a Zenoh json5 config (TLS, access control; see deploy/zenoh/)")
-    p.add_argument("--cache-dir", help="scene caches on this host (default $CTXNAV_CACHE or ~/.cache/ctxnav)")
-    p.add_argument("--metrics-address", default=C.metrics_address)
-    p.add_argument("--metrics-port", type=int, default=C.metrics_port, help="0: any free port")
+    _add_peer_args(p, C)
     p.add_argument("--every-frames", type=int, default=C.every_frames, help="learned frames between evaluations")
     p.add_argument("--episodes", type=int, default=C.episodes_per_pair, help="episodes per scene and target")
     p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
     p.add_argument("--out-dir", default=C.out_dir, help="results.jsonl, table.md, pictures/")
-    p.add_argument("--max-seconds", type=float, help="stop after this long")
 
 
 def cmd_evaluator(args: argparse.Namespace) -> int:

@@ -77,6 +77,10 @@ class Metrics:
             for m in EVAL_MEASURES
         }
 
+    def count_drop(self, kind: str, reason: str) -> None:
+        """A dropped wire message (hand this to `wire.DropCounter` as `on_drop`)."""
+        self.messages_dropped.labels(self.service, kind, reason).inc()
+
     def serve(self, port: int, address: str = "127.0.0.1") -> int:
         """Serve /metrics on address:port (port 0: any free port); returns the port."""
         server, _ = start_http_server(port, addr=address, registry=self.registry)

@@ -198,6 +198,24 @@ class DropCounter:
             return dict(self._counts)
 
 
+class Latest:
+    """A one-message mailbox filled from a Zenoh callback: only the newest payload is kept, since
+    weights older than the newest are of no use to anyone."""
+
+    def __init__(self, payload: bytes | None = None) -> None:
+        self._payload = payload
+        self._lock = threading.Lock()
+
+    def put(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self._payload = sample.payload.to_bytes()
+
+    def take(self) -> bytes | None:
+        with self._lock:
+            payload, self._payload = self._payload, None
+        return payload
+
+
 # ---- messages -------------------------------------------------------------------------------
 
 

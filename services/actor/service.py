@@ -73,17 +73,10 @@ class ActorService:
         wire.check_name("actor id", self.actor_id)
         self.keys = wire.Keys(config.run)
         self.metrics = Metrics("actor")
-        self.drops = wire.DropCounter(
-            log, lambda kind, reason: self.metrics.messages_dropped.labels("actor", kind, reason).inc()
-        )
+        self.drops = wire.DropCounter(log, self.metrics.count_drop)
         self.stopping = threading.Event()
-        self._latest: bytes | None = None
-        self._latest_lock = threading.Lock()
+        self.weights = wire.Latest()
         self.version = -1
-
-    def _on_weights(self, sample: zenoh.Sample) -> None:
-        with self._latest_lock:
-            self._latest = sample.payload.to_bytes()
 
     def _swap_weights(self, model: torch.nn.Module, payload: bytes | None) -> None:
         if payload is None:
@@ -149,16 +142,14 @@ class ActorService:
         collector = RolloutCollector(vec, model, experiment.learner.rollout_length, seed=seed)
         # Held until the session closes: a declaration whose handle is dropped may be undeclared.
         token = session.liveliness().declare_token(self.keys.actor_alive(self.actor_id))
-        subscriber = session.declare_subscriber(self.keys.weights, self._on_weights)
+        subscriber = session.declare_subscriber(self.keys.weights, self.weights.put)
         publisher = wire.declare_publisher(session, self.keys.rollouts(self.actor_id))
         start = last_rate = time.monotonic()
         frames = frames_at_rate = 0
         while not self.stopping.is_set():
             if cfg.max_seconds is not None and time.monotonic() - start >= cfg.max_seconds:
                 break
-            with self._latest_lock:
-                payload, self._latest = self._latest, None
-            self._swap_weights(model, payload)
+            self._swap_weights(model, self.weights.take())
             rollout, finished = collector.collect(self.version)
             publisher.put(wire.encode_rollout(self.actor_id, rollout, finished))
             frames += rollout.frames

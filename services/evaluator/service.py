@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-import zenoh
 
 from ctxnav import wire
 from ctxnav.learning.experiment import ExperimentConfig, make_model, with_local_cache
@@ -96,20 +95,12 @@ class EvaluatorService:
         self.config = config
         self.keys = wire.Keys(config.run)
         self.metrics = Metrics("evaluator")
-        self.drops = wire.DropCounter(
-            log, lambda kind, reason: self.metrics.messages_dropped.labels("evaluator", kind, reason).inc()
-        )
+        self.drops = wire.DropCounter(log, self.metrics.count_drop)
         self.stopping = threading.Event()
-        self._latest: bytes | None = None
-        self._lock = threading.Lock()
-
-    def _on_weights(self, sample: zenoh.Sample) -> None:
-        with self._lock:
-            self._latest = sample.payload.to_bytes()
+        self.weights = wire.Latest()
 
     def _take(self) -> wire.WeightsMessage | None:
-        with self._lock:
-            payload, self._latest = self._latest, None
+        payload = self.weights.take()
         if payload is None:
             return None
         try:
@@ -138,9 +129,8 @@ class EvaluatorService:
             )
             if config_bytes is None or weights is None:
                 return 0
-            with self._lock:
-                self._latest = weights
-            subscriber = session.declare_subscriber(self.keys.weights, self._on_weights)
+            self.weights = wire.Latest(weights)
+            subscriber = session.declare_subscriber(self.keys.weights, self.weights.put)
             publisher = wire.declare_publisher(session, self.keys.evaluation)
             self._follow(with_local_cache(wire.decode_config(config_bytes), cfg.cache_dir), publisher)
             subscriber.undeclare()

@@ -90,9 +90,7 @@ class LearnerService:
         self.config = config
         self.keys = wire.Keys(config.run)
         self.metrics = Metrics("learner")
-        self.drops = wire.DropCounter(
-            log, lambda kind, reason: self.metrics.messages_dropped.labels("learner", kind, reason).inc()
-        )
+        self.drops = wire.DropCounter(log, self.metrics.count_drop)
         self.model_config = model_config(experiment)
         self.model = make_model(experiment)
         self.learner = Learner(self.model, experiment.learner)
