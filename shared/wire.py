@@ -603,16 +603,32 @@ def declare_publisher(session: zenoh.Session, key: str, reliable_block: bool = T
 
 
 def fetch_with_retry(
-    session: zenoh.Session, key: str, stop: threading.Event, what: str, timeout: float = 5.0, max_backoff: float = 10.0
-) -> bytes | None:
+    session: zenoh.Session,
+    key: str,
+    stop: threading.Event,
+    what: str,
+    timeout: float = 5.0,
+    max_backoff: float = 10.0,
+    decode: Callable[[bytes], Any] | None = None,
+    drops: DropCounter | None = None,
+    kind: str = "",
+) -> Any:
     """`fetch` until it answers, waiting 0.5 s, 1 s, 2 s ... (at most `max_backoff`) in between:
-    how late joiners wait for a learner that is not up yet. None if `stop` is set meanwhile."""
+    how late joiners wait for a learner that is not up yet. With `decode`, an answer that does not
+    decode is dropped (counted in `drops` under `kind`) and asked for again, and the decoded value
+    is returned. None if `stop` is set meanwhile."""
     delay = 0.5
     while not stop.is_set():
         payload = fetch(session, key, timeout)
         if payload:
-            return payload
-        log.info("no %s on %s yet; retrying in %.1f s", what, key, delay)
+            if decode is None:
+                return payload
+            try:
+                return decode(payload)
+            except WireError as error:
+                if drops is not None:
+                    drops.drop(kind, error)
+        log.info("no valid %s on %s yet; retrying in %.1f s", what, key, delay)
         stop.wait(delay)
         delay = min(2 * delay, max_backoff)
     return None

@@ -12,6 +12,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
@@ -288,9 +289,26 @@ def test_malformed_messages_are_dropped_and_counted(cluster):
         assert wire.decode_weights(answers[-1])[0] == 0
         pub = wire.declare_publisher(session, keys.rollouts("intruder"))
         wait_for("a route to the learner", lambda: pub.matching_status.matching, procs=[learner])
-        import msgpack
+        from ctxnav.learning.rollout import Rollout
+        from ctxnav.models.policies import TARGET_ID
 
+        t, b = 2, 3
+        valid = wire.encode_rollout(
+            "intruder",
+            Rollout(
+                {TARGET_ID: np.zeros((t + 1, b), np.int64)},
+                np.zeros((t, b), np.int64),
+                np.zeros((t, b), np.float32),
+                np.zeros((t, b), bool),
+                np.full((t, b), -2.0, np.float32),
+                np.zeros((t + 1, b), bool),
+                0,
+            ),
+        )
+        fields = msgpack.unpackb(valid, raw=False)
+        fields["rewards"]["data"] = np.full((t, b), np.nan, np.float32).tobytes()
         for payload in (
+            msgpack.packb(fields, use_bin_type=True),
             b"\x00garbage",
             msgpack.packb({"kind": "rollout", "schema": 999}),
             msgpack.packb({"kind": "weights", "schema": 1}),
@@ -299,11 +317,11 @@ def test_malformed_messages_are_dropped_and_counted(cluster):
             pub.put(payload)
         wait_for(
             "drops counted",
-            lambda: sum(v for (n, _), v in scrape(lp).items() if n == "ctxnav_messages_dropped_total") >= 4,
+            lambda: sum(v for (n, _), v in scrape(lp).items() if n == "ctxnav_messages_dropped_total") >= 5,
             procs=[learner],
         )
         reasons = {dict(k)["reason"] for (n, k), _ in scrape(lp).items() if n == "ctxnav_messages_dropped_total"}
-        assert {"malformed", "wrong_schema", "wrong_kind", "oversized"} <= reasons
+        assert {"malformed", "wrong_schema", "wrong_kind", "oversized", "non_finite"} <= reasons
         assert learner.poll() is None  # still alive
     finally:
         session.close()
@@ -353,3 +371,31 @@ def test_offline_eval_of_a_checkpoint_is_reproducible(cluster):
         assert "| known scenes known targets | Ours |" in done.stdout and "without the Done signal" in done.stdout
         outputs.append(json.loads((out / "results.jsonl").read_text().splitlines()[-1])["results"])
     assert outputs[0] == outputs[1]  # fixed episodes and seeded sampling: two evaluations agree
+
+
+def test_an_actor_survives_a_bad_run_config(cluster):
+    """A 'learner' that answers the config query with junk: the actor counts it and keeps asking."""
+    session = wire.open_session(listen=[cluster.endpoint])
+    keys = wire.Keys("default")
+    asked = []
+
+    def junk(query):
+        asked.append(1)
+        query.reply(query.key_expr, msgpack.packb({"kind": "config", "schema": wire.SCHEMA, "config": {"x": 1}}))
+
+    queryable = session.declare_queryable(keys.config_query, junk)
+    try:
+        ap = free_port()
+        actor = cluster.actor(ap, "actor-1")
+        wait_for(
+            "the bad config counted",
+            lambda: (
+                metric(ap, "ctxnav_messages_dropped_total", service="actor", kind="config", reason="bad_field") >= 1
+            ),
+            procs=[actor],
+        )
+        wait_for("another try", lambda: len(asked) >= 2, procs=[actor])
+        assert actor.poll() is None
+    finally:
+        queryable.undeclare()
+        session.close()

@@ -115,15 +115,23 @@ class ActorService:
             port,
         )
         try:
-            config_bytes = wire.fetch_with_retry(
-                session, self.keys.config_query, self.stopping, "run config", cfg.query_timeout, cfg.max_backoff
+            experiment = wire.fetch_with_retry(
+                session,
+                self.keys.config_query,
+                self.stopping,
+                "run config",
+                cfg.query_timeout,
+                cfg.max_backoff,
+                wire.decode_config,
+                self.drops,
+                wire.CONFIG,
             )
             weights = wire.fetch_with_retry(
                 session, self.keys.weights_query, self.stopping, "weights", cfg.query_timeout, cfg.max_backoff
             )
-            if config_bytes is None or weights is None:
+            if experiment is None or weights is None:
                 return 0  # asked to stop while waiting
-            experiment = with_local_cache(wire.decode_config(config_bytes), cfg.cache_dir)
+            experiment = with_local_cache(experiment, cfg.cache_dir)
             self._act(session, experiment, weights)
         finally:
             session.close()

@@ -121,18 +121,25 @@ class EvaluatorService:
             cfg.out_dir,
         )
         try:
-            config_bytes = wire.fetch_with_retry(
-                session, self.keys.config_query, self.stopping, "run config", cfg.query_timeout
+            experiment = wire.fetch_with_retry(
+                session,
+                self.keys.config_query,
+                self.stopping,
+                "run config",
+                cfg.query_timeout,
+                decode=wire.decode_config,
+                drops=self.drops,
+                kind=wire.CONFIG,
             )
             weights = wire.fetch_with_retry(
                 session, self.keys.weights_query, self.stopping, "weights", cfg.query_timeout
             )
-            if config_bytes is None or weights is None:
+            if experiment is None or weights is None:
                 return 0
             self.weights = wire.Latest(weights)
             subscriber = session.declare_subscriber(self.keys.weights, self.weights.put)
             publisher = wire.declare_publisher(session, self.keys.evaluation)
-            self._follow(with_local_cache(wire.decode_config(config_bytes), cfg.cache_dir), publisher)
+            self._follow(with_local_cache(experiment, cfg.cache_dir), publisher)
             subscriber.undeclare()
         finally:
             session.close()
