@@ -1,0 +1,167 @@
+"""deploy/: the Grafana dashboard uses only exported metric names, and the TLS configs carry data."""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+from prometheus_client import generate_latest
+from prometheus_client.parser import text_string_to_metric_families
+
+from ctxnav import wire
+from ctxnav.metrics import Metrics
+
+DEPLOY = Path(__file__).parent.parent / "deploy"
+
+
+def exported_series() -> dict[str, set[str]]:
+    m = Metrics("learner")
+    m.episodes.labels("actor", "success").inc()
+    m.rollouts_dropped.labels("stale").inc()
+    m.count_drop("rollout", "malformed")
+    m.loss.labels("total").set(1)
+    m.update_seconds.observe(0.01)
+    m.policy_lag.observe(1)
+    for gauge in m.eval.values():
+        gauge.labels("known_scenes_known_targets", "kitchen", "true").set(0.5)
+    series: dict[str, set[str]] = {}
+    for family in text_string_to_metric_families(generate_latest(m.registry).decode()):
+        for s in family.samples:
+            series.setdefault(s.name, set()).update(s.labels)
+    return series
+
+
+def test_dashboard_queries_name_exported_metrics_and_labels():
+    board = json.loads((DEPLOY / "grafana" / "ctxnav-dashboard.json").read_text())
+    series = exported_series()
+    exprs = [t["expr"] for p in board["panels"] if p["type"] != "row" for t in p["targets"]]
+    assert len(exprs) >= 12
+    for expr in exprs:
+        names = re.findall(r"ctxnav_[a-z_]+", expr)
+        assert names, expr
+        for name in names:
+            assert name in series, f"{name} (in {expr!r}) is not exported by ctxnav.metrics"
+        for group in re.findall(r"by \(([^)]*)\)", expr):
+            for label in (x.strip() for x in group.split(",")):
+                assert label == "le" or label in series[names[0]], (label, expr)
+
+
+def test_prometheus_config_scrapes_the_local_cluster_ports():
+    text = (DEPLOY / "prometheus.yml").read_text()
+    for port in (9100, 9102, 9110):
+        assert f"127.0.0.1:{port}" in text
+
+
+def _certs(tmp: Path) -> None:
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=tmp, check=True, capture_output=True)
+
+    run("genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", "ca-key.pem")
+    run(
+        "req",
+        "-x509",
+        "-new",
+        "-key",
+        "ca-key.pem",
+        "-sha256",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=ctxnav-test-ca",
+        "-addext",
+        "basicConstraints=critical,CA:TRUE",
+        "-addext",
+        "keyUsage=critical,keyCertSign,cRLSign",
+        "-out",
+        "ca.pem",
+    )
+    (tmp / "learner.ext").write_text(
+        "basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\n"
+        "extendedKeyUsage=serverAuth,clientAuth\nsubjectAltName=DNS:localhost,IP:127.0.0.1\n"
+    )
+    (tmp / "client.ext").write_text(
+        "basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedKeyUsage=clientAuth\n"
+    )
+    for name, ext in (("learner", "learner.ext"), ("actor", "client.ext")):
+        run("genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", f"{name}-key.pem")
+        run("req", "-new", "-key", f"{name}-key.pem", "-subj", f"/CN=ctxnav-{name}", "-out", f"{name}.csr")
+        run(
+            "x509",
+            "-req",
+            "-in",
+            f"{name}.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca-key.pem",
+            "-CAcreateserial",
+            "-days",
+            "2",
+            "-sha256",
+            "-extfile",
+            ext,
+            "-out",
+            f"{name}.pem",
+        )
+
+
+def _config(tmp: Path, name: str, port: int) -> Path:
+    text = (DEPLOY / "zenoh" / name).read_text().replace("/etc/ctxnav/tls/", f"{tmp}/")
+    text = text.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")
+    text = text.replace("tls/learner.example.org:7447", f"tls/localhost:{port}")
+    path = tmp / name
+    path.write_text(text)
+    return path
+
+
+def test_mutual_tls_configs_carry_rollouts_and_weights(tmp_path):
+    _certs(tmp_path)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    keys = wire.Keys("default")
+    learner = wire.open_session(config_file=_config(tmp_path, "tls-peer.json5", port))
+    actor = wire.open_session(config_file=_config(tmp_path, "tls-client.json5", port))
+    try:
+        rollouts, weights = [], []
+        sub_r = learner.declare_subscriber(keys.rollouts_wildcard, lambda s: rollouts.append(s.payload.to_bytes()))
+        sub_w = actor.declare_subscriber(keys.weights, lambda s: weights.append(s.payload.to_bytes()))
+        end = time.monotonic() + 15
+        while time.monotonic() < end and not (rollouts and weights):
+            actor.put(keys.rollouts("a1"), b"rollout")
+            learner.put(keys.weights, b"weights")
+            time.sleep(0.2)
+        assert rollouts and weights, "no data over the mutual-TLS link"
+        sub_r.undeclare()
+        sub_w.undeclare()
+    finally:
+        actor.close()
+        learner.close()
+
+
+def test_a_client_without_a_certificate_is_refused(tmp_path):
+    _certs(tmp_path)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    client = _config(tmp_path, "tls-client.json5", port)
+    text = re.sub(r"\n\s*connect_(private_key|certificate):[^\n]*", "", client.read_text())
+    client.write_text(text.replace("enable_mtls: true", "enable_mtls: false"))
+    keys = wire.Keys("default")
+    learner = wire.open_session(config_file=_config(tmp_path, "tls-peer.json5", port))
+    intruder = wire.open_session(config_file=client)
+    try:
+        got = []
+        sub = learner.declare_subscriber(keys.rollouts_wildcard, lambda s: got.append(1))
+        for _ in range(15):
+            intruder.put(keys.rollouts("x"), b"rollout")
+            time.sleep(0.2)
+        assert not got
+        sub.undeclare()
+    finally:
+        intruder.close()
+        learner.close()
