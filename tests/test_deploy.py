@@ -165,3 +165,34 @@ def test_a_client_without_a_certificate_is_refused(tmp_path):
     finally:
         intruder.close()
         learner.close()
+
+
+def test_access_control_lets_actors_send_rollouts_but_not_weights(tmp_path):
+    _certs(tmp_path)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    keys = wire.Keys("default")
+    learner = wire.open_session(config_file=_config(tmp_path, "access-control.json5", port))
+    actor = wire.open_session(config_file=_config(tmp_path, "tls-client.json5", port))
+    try:
+        rollouts, forged = [], []
+        subs = [
+            learner.declare_subscriber(keys.rollouts_wildcard, lambda s: rollouts.append(1)),
+            learner.declare_subscriber(keys.weights, lambda s: forged.append(1)),
+        ]
+        end = time.monotonic() + 15
+        while time.monotonic() < end and not rollouts:
+            actor.put(keys.rollouts("a1"), b"rollout")
+            actor.put(keys.weights, b"forged weights")
+            time.sleep(0.2)
+        for _ in range(5):  # a little longer for anything forged to arrive
+            actor.put(keys.weights, b"forged weights")
+            time.sleep(0.2)
+        assert rollouts, "the actor's rollouts did not get through"
+        assert not forged, "an actor certificate could publish weights"
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        actor.close()
+        learner.close()
