@@ -222,12 +222,13 @@ def test_learner_and_two_actors_train_and_recover_from_faults(cluster):
     assert max(int(p.stem.split("-")[1]) for p in cluster.checkpoints.glob("checkpoint-*.pt")) > saved
 
 
-def test_the_evaluator_follows_the_weights_and_reports(cluster):
-    lp, ap, ep = free_port(), free_port(), free_port()
+def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluster):
+    lp, ap, ap2, ep = free_port(), free_port(), free_port(), free_port()
     out = cluster.tmp / "eval"
     procs = [
         cluster.learner(lp),
         cluster.actor(ap, "actor-1"),
+        cluster.actor(ap2, "actor-2"),
         cluster.start(
             "evaluator",
             "--connect",
@@ -264,8 +265,24 @@ def test_the_evaluator_follows_the_weights_and_reports(cluster):
             ep, "ctxnav_eval_success", split="unseen_scenes_known_targets", room_type="bathroom", done_signal="true"
         )
         assert 0.0 <= value <= 1.0
-        for port in (lp, ap, ep):  # every service's /metrics parses
+        for port in (lp, ap, ap2, ep):  # every service's /metrics parses
             assert any(name.startswith("ctxnav_") for name, _ in scrape(port))
+        # versions advance and both actors act on broadcast weights while the evaluator follows
+        wait_for(
+            "the version to advance", lambda: metric(lp, "ctxnav_weights_version", service="learner") >= 10, procs=procs
+        )
+        wait_for(
+            "actors on new weights",
+            lambda: (
+                min(
+                    metric(ap, "ctxnav_weights_version", service="actor"),
+                    metric(ap2, "ctxnav_weights_version", service="actor"),
+                )
+                >= 1
+            ),
+            procs=procs,
+        )
+        assert metric(ep, "ctxnav_weights_version", service="evaluator") >= 0
         wait_for("the evaluation message", lambda: received, timeout=30, procs=procs)
         message = wire.decode_evaluation(received[0])
         assert message.split in splits and "done" in message.results
