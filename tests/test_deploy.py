@@ -9,6 +9,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
 from prometheus_client import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 
@@ -118,14 +119,25 @@ def _config(tmp: Path, name: str, port: int) -> Path:
     return path
 
 
-def test_mutual_tls_configs_carry_rollouts_and_weights(tmp_path):
-    _certs(tmp_path)
+def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def tls_dir(tmp_path_factory) -> Path:
+    """A throwaway CA with learner and actor certificates, as docs/deploy.md makes them."""
+    tmp = tmp_path_factory.mktemp("tls")
+    _certs(tmp)
+    return tmp
+
+
+def test_mutual_tls_configs_carry_rollouts_and_weights(tls_dir):
+    port = _free_port()
     keys = wire.Keys("default")
-    learner = wire.open_session(config_file=_config(tmp_path, "tls-peer.json5", port))
-    actor = wire.open_session(config_file=_config(tmp_path, "tls-client.json5", port))
+    learner = wire.open_session(config_file=_config(tls_dir, "tls-peer.json5", port))
+    actor = wire.open_session(config_file=_config(tls_dir, "tls-client.json5", port))
     try:
         rollouts, weights = [], []
         sub_r = learner.declare_subscriber(keys.rollouts_wildcard, lambda s: rollouts.append(s.payload.to_bytes()))
@@ -143,16 +155,13 @@ def test_mutual_tls_configs_carry_rollouts_and_weights(tmp_path):
         learner.close()
 
 
-def test_a_client_without_a_certificate_is_refused(tmp_path):
-    _certs(tmp_path)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    client = _config(tmp_path, "tls-client.json5", port)
+def test_a_client_without_a_certificate_is_refused(tls_dir):
+    port = _free_port()
+    client = _config(tls_dir, "tls-client.json5", port)
     text = re.sub(r"\n\s*connect_(private_key|certificate):[^\n]*", "", client.read_text())
     client.write_text(text.replace("enable_mtls: true", "enable_mtls: false"))
     keys = wire.Keys("default")
-    learner = wire.open_session(config_file=_config(tmp_path, "tls-peer.json5", port))
+    learner = wire.open_session(config_file=_config(tls_dir, "tls-peer.json5", port))
     intruder = wire.open_session(config_file=client)
     try:
         got = []
@@ -167,14 +176,11 @@ def test_a_client_without_a_certificate_is_refused(tmp_path):
         learner.close()
 
 
-def test_access_control_lets_actors_send_rollouts_but_not_weights(tmp_path):
-    _certs(tmp_path)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+def test_access_control_lets_actors_send_rollouts_but_not_weights(tls_dir):
+    port = _free_port()
     keys = wire.Keys("default")
-    learner = wire.open_session(config_file=_config(tmp_path, "access-control.json5", port))
-    actor = wire.open_session(config_file=_config(tmp_path, "tls-client.json5", port))
+    learner = wire.open_session(config_file=_config(tls_dir, "access-control.json5", port))
+    actor = wire.open_session(config_file=_config(tls_dir, "tls-client.json5", port))
     try:
         rollouts, forged = [], []
         subs = [
