@@ -88,10 +88,9 @@ def cmd_scene(args: argparse.Namespace) -> int:
             raise SystemExit(f"could not write image {args.image!r} (use a .png or .jpg name)")
         print(f"wrote {args.image}", file=sys.stderr)
     if args.json or not args.image:
-        if scene.missing_states() and not scene.load_cache():
-            from ctxnav.progress import Progress
+        from ctxnav.progress import Progress
 
-            scene.ensure_observed(Progress(len(scene.missing_states()), f"rendering {scene.name}", unit="states"))
+        scene.ensure_observed(Progress(len(scene.missing_states()), f"rendering {scene.name}", unit="states"))
         print(json.dumps(scene_summary(scene), indent=1))
     return 0
 

@@ -634,6 +634,26 @@ def fetch_with_retry(
     return None
 
 
+def join_run(
+    session: zenoh.Session,
+    keys: Keys,
+    stop: threading.Event,
+    drops: DropCounter,
+    timeout: float = 5.0,
+    max_backoff: float = 10.0,
+) -> tuple[ExperimentConfig, bytes] | None:
+    """What a late joiner (actor, evaluator) needs from the learner: the run config, decoded
+    (invalid answers dropped and asked for again), and the latest weights payload. Waits with
+    backoff while there is no learner; None if `stop` is set meanwhile."""
+    experiment = fetch_with_retry(
+        session, keys.config_query, stop, "run config", timeout, max_backoff, decode_config, drops, CONFIG
+    )
+    if experiment is None:
+        return None
+    weights = fetch_with_retry(session, keys.weights_query, stop, "weights", timeout, max_backoff)
+    return None if weights is None else (experiment, weights)
+
+
 def fetch(session: zenoh.Session, key: str, timeout: float = 5.0) -> bytes | None:
     """The first successful reply to a query on `key`, or None (no queryable yet, or timeout).
 

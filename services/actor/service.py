@@ -115,22 +115,10 @@ class ActorService:
             port,
         )
         try:
-            experiment = wire.fetch_with_retry(
-                session,
-                self.keys.config_query,
-                self.stopping,
-                "run config",
-                cfg.query_timeout,
-                cfg.max_backoff,
-                wire.decode_config,
-                self.drops,
-                wire.CONFIG,
-            )
-            weights = wire.fetch_with_retry(
-                session, self.keys.weights_query, self.stopping, "weights", cfg.query_timeout, cfg.max_backoff
-            )
-            if experiment is None or weights is None:
+            joined = wire.join_run(session, self.keys, self.stopping, self.drops, cfg.query_timeout, cfg.max_backoff)
+            if joined is None:
                 return 0  # asked to stop while waiting
+            experiment, weights = joined
             experiment = with_local_cache(experiment, cfg.cache_dir)
             self._act(session, experiment, weights)
         finally:

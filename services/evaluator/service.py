@@ -121,21 +121,10 @@ class EvaluatorService:
             cfg.out_dir,
         )
         try:
-            experiment = wire.fetch_with_retry(
-                session,
-                self.keys.config_query,
-                self.stopping,
-                "run config",
-                cfg.query_timeout,
-                decode=wire.decode_config,
-                drops=self.drops,
-                kind=wire.CONFIG,
-            )
-            weights = wire.fetch_with_retry(
-                session, self.keys.weights_query, self.stopping, "weights", cfg.query_timeout
-            )
-            if experiment is None or weights is None:
+            joined = wire.join_run(session, self.keys, self.stopping, self.drops, cfg.query_timeout)
+            if joined is None:
                 return 0
+            experiment, weights = joined
             self.weights = wire.Latest(weights)
             subscriber = session.declare_subscriber(self.keys.weights, self.weights.put)
             publisher = wire.declare_publisher(session, self.keys.evaluation)

@@ -83,8 +83,8 @@ def build_scenes(config: ExperimentConfig, scene_ids: list[tuple[str, int]] | No
     """The scenes, every state observed (from the disk cache when present), with progress."""
     scenes = [Scene(room, i, config.world) for room, i in (scene_ids or config.scene_ids())]
     for scene in scenes:
-        if scene.missing_states() and not scene.load_cache():
-            scene.ensure_observed(Progress(scene.num_states, f"rendering {scene.name}", unit="states"))
+        # The progress line only prints if rendering is needed (a cached scene never updates it).
+        scene.ensure_observed(Progress(scene.num_states, f"rendering {scene.name}", unit="states"))
     return scenes
 
 
