@@ -17,6 +17,7 @@ from ctxnav import wire
 from ctxnav.metrics import Metrics
 
 DEPLOY = Path(__file__).parent.parent / "deploy"
+CLIENT_ROLES = ("actor", "evaluator", "stranger")  # certificate CNs ctxnav-<role>; "stranger" is in no ACL subject
 
 
 def exported_series() -> dict[str, set[str]]:
@@ -87,7 +88,7 @@ def _certs(tmp: Path) -> None:
     (tmp / "client.ext").write_text(
         "basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedKeyUsage=clientAuth\n"
     )
-    for name, ext in (("learner", "learner.ext"), ("actor", "client.ext")):
+    for name, ext in (("learner", "learner.ext"), *((role, "client.ext") for role in CLIENT_ROLES)):
         run("genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", f"{name}-key.pem")
         run("req", "-new", "-key", f"{name}-key.pem", "-subj", f"/CN=ctxnav-{name}", "-out", f"{name}.csr")
         run(
@@ -110,11 +111,13 @@ def _certs(tmp: Path) -> None:
         )
 
 
-def _config(tmp: Path, name: str, port: int) -> Path:
-    text = (DEPLOY / "zenoh" / name).read_text().replace("/etc/ctxnav/tls/", f"{tmp}/")
+def _config(tmp: Path, name: str, port: int, role: str = "actor") -> Path:
+    """A deploy/zenoh file with this test's certificate paths and port (and `role`'s client certificate)."""
+    text = (DEPLOY / "zenoh" / name).read_text().replace("/etc/ctxnav/tls/actor", f"/etc/ctxnav/tls/{role}")
+    text = text.replace("/etc/ctxnav/tls/", f"{tmp}/")
     text = text.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")
     text = text.replace("tls/learner.example.org:7447", f"tls/localhost:{port}")
-    path = tmp / name
+    path = tmp / f"{role}-{name}"
     path.write_text(text)
     return path
 
@@ -176,29 +179,85 @@ def test_a_client_without_a_certificate_is_refused(tls_dir):
         learner.close()
 
 
-def test_access_control_lets_actors_send_rollouts_but_not_weights(tls_dir):
+def _what_gets_through(tls_dir: Path, role: str) -> set[str]:
+    """What a session with `role`'s certificate achieves against a learner run with access-control.json5.
+
+    The learner side is a plain session with the learner's subscribers, queryable and liveliness
+    subscriber; the client tries everything a service of any role does, on the run "exp1" (the
+    file names no run). Positive outcomes are awaited up to 15 s, then 2 s more for forged ones.
+    """
     port = _free_port()
-    keys = wire.Keys("default")
+    keys = wire.Keys("exp1")
     learner = wire.open_session(config_file=_config(tls_dir, "access-control.json5", port))
-    actor = wire.open_session(config_file=_config(tls_dir, "tls-client.json5", port))
+    client = wire.open_session(config_file=_config(tls_dir, "tls-client.json5", port, role))
+    seen: set[str] = set()
+
+    # Each side's own puts also reach its own subscribers: tell them apart by payload.
+    def forged(payload: bytes) -> None:
+        if payload == b"forged weights":
+            seen.add("put weights")
+
+    def broadcast(payload: bytes) -> None:
+        if payload == b"weights":
+            seen.add("weights broadcast")
+
     try:
-        rollouts, forged = [], []
-        subs = [
-            learner.declare_subscriber(keys.rollouts_wildcard, lambda s: rollouts.append(1)),
-            learner.declare_subscriber(keys.weights, lambda s: forged.append(1)),
+        entities = [
+            learner.declare_subscriber(keys.rollouts_wildcard, lambda s: seen.add("put rollouts")),
+            learner.declare_subscriber(keys.weights, lambda s: forged(s.payload.to_bytes())),
+            learner.declare_subscriber(keys.evaluation, lambda s: seen.add("put evaluation")),
+            learner.declare_queryable(keys.config_query, lambda q: q.reply(q.key_expr, b"config")),
+            learner.liveliness().declare_subscriber(keys.actor_alive_wildcard, lambda s: seen.add("liveliness")),
+            client.declare_subscriber(keys.weights, lambda s: broadcast(s.payload.to_bytes())),
+            client.liveliness().declare_token(keys.actor_alive("a1")),
         ]
+        expected = {"actor": ACTOR_MAY, "evaluator": EVALUATOR_MAY}.get(role, set())
         end = time.monotonic() + 15
-        while time.monotonic() < end and not rollouts:
-            actor.put(keys.rollouts("a1"), b"rollout")
+        while time.monotonic() < end and not expected <= seen:
+            client.put(keys.rollouts("a1"), b"rollout")
+            client.put(keys.weights, b"forged weights")
+            client.put(keys.evaluation, b"evaluation")
+            learner.put(keys.weights, b"weights")
+            if wire.fetch(client, keys.config_query, timeout=0.3) == b"config":
+                seen.add("query config")
+            time.sleep(0.1)
+        for _ in range(10):  # a little longer for anything forbidden to arrive
+            client.put(keys.rollouts("a1"), b"rollout")
+            client.put(keys.weights, b"forged weights")
+            client.put(keys.evaluation, b"evaluation")
+            time.sleep(0.2)
+        for entity in entities:
+            entity.undeclare()
+    finally:
+        client.close()
+        learner.close()
+    return seen
+
+
+ACTOR_MAY = {"put rollouts", "query config", "liveliness", "weights broadcast"}
+EVALUATOR_MAY = {"put evaluation", "query config", "weights broadcast"}
+
+
+@pytest.mark.parametrize(("role", "allowed"), [("actor", ACTOR_MAY), ("evaluator", EVALUATOR_MAY), ("stranger", set())])
+def test_access_control_gives_each_certificate_only_its_role(tls_dir, role, allowed):
+    assert _what_gets_through(tls_dir, role) == allowed
+
+
+def test_without_access_control_a_certificate_can_forge_weights(tls_dir):
+    """The control for the test above: the same traffic over plain mTLS lets forged weights in."""
+    port = _free_port()
+    keys = wire.Keys("exp1")
+    learner = wire.open_session(config_file=_config(tls_dir, "tls-peer.json5", port))
+    actor = wire.open_session(config_file=_config(tls_dir, "tls-client.json5", port, "stranger"))
+    try:
+        forged = []
+        sub = learner.declare_subscriber(keys.weights, lambda s: forged.append(1))
+        end = time.monotonic() + 15
+        while time.monotonic() < end and not forged:
             actor.put(keys.weights, b"forged weights")
             time.sleep(0.2)
-        for _ in range(5):  # a little longer for anything forged to arrive
-            actor.put(keys.weights, b"forged weights")
-            time.sleep(0.2)
-        assert rollouts, "the actor's rollouts did not get through"
-        assert not forged, "an actor certificate could publish weights"
-        for sub in subs:
-            sub.undeclare()
+        assert forged
+        sub.undeclare()
     finally:
         actor.close()
         learner.close()
