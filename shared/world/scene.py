@@ -111,6 +111,12 @@ class Scene:
             b = self._boxes[state]
         return b  # type: ignore[return-value]
 
+    def all_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every state's boxes in one array (rendering any missing) and each row's state: for
+        whole-scene work (a target's visibility in every state) without a Python loop per state."""
+        per_state = [self.boxes(s) for s in range(self.num_states)]
+        return np.concatenate(per_state), np.repeat(np.arange(self.num_states), [len(b) for b in per_state])
+
     def missing_states(self) -> list[int]:
         return [s for s, b in enumerate(self._boxes) if b is None]
 

@@ -54,17 +54,16 @@ class TargetMap:
         self.class_id = CLASS_INDEX[self.target]
         n = scene.num_states
         cfg = scene.config.render
+        boxes, state = scene.all_boxes()
+        mine = boxes[:, CLASS_ID] == self.class_id
+        boxes, state = boxes[mine], state[mine]
         self.area = np.zeros(n, dtype=np.float32)
+        area = (boxes[:, X2] - boxes[:, X1]) * (boxes[:, Y2] - boxes[:, Y1]) / (cfg.width * cfg.height)
+        np.maximum.at(self.area, state, area.astype(np.float32))
+        positions = scene.graph.decompose(state)[0]
+        near = scene.distances[positions, boxes[:, INSTANCE]] <= config.visible_distance
         self.visible = np.zeros(n, dtype=bool)
-        positions = scene.graph.decompose(np.arange(n))[0]
-        for s in range(n):
-            b = scene.boxes(s)
-            mine = b[b[:, CLASS_ID] == self.class_id]
-            if len(mine) == 0:
-                continue
-            self.area[s] = ((mine[:, X2] - mine[:, X1]) * (mine[:, Y2] - mine[:, Y1])).max() / (cfg.width * cfg.height)
-            near = scene.distances[positions[s], mine[:, INSTANCE]] <= config.visible_distance
-            self.visible[s] = bool(np.any(near & (mine[:, PIXELS] >= config.min_target_pixels)))
+        self.visible[state[near & (boxes[:, PIXELS] >= config.min_target_pixels)]] = True
         self.distance = bfs_to_goal(scene.graph.transitions, self.visible)
         # Path length l counted in actions: the moves plus the final Done when Done is required.
         extra = 1 if config.done_signal else 0
