@@ -7,7 +7,14 @@
 #   learner    127.0.0.1:9100   (ctxnav learner --metrics-port, default 9100)
 #   evaluator  127.0.0.1:9102   (ctxnav evaluator --metrics-port, default 9102)
 #   actors     127.0.0.1:9110-9117, actor i on 9110+i (the local cluster launcher and
-#              deploy/remote-actors.sh start actors with --metrics-port 9110+i)
+#              deploy/remote-actors.sh start actors with --metrics-port 9110+i), plus every actor
+#              listed in ../runs/local/prometheus-actors.json: `ctxnav cluster` writes that file
+#              (file-based service discovery, re-read when it changes) with exactly the actors it
+#              started, one per CPU beyond the first, so also those past 9117. Paths here are
+#              relative to this file's folder: ../runs/local is the cluster's default --run-dir
+#              when started from the repository root (deploy/run-local.sh does); for another
+#              --run-dir, point the path at <run-dir>/prometheus-actors.json. An actor listed both
+#              statically and in the file has the same labels, so it is scraped once.
 # A target whose service is not running just shows as down (up == 0); that is harmless.
 #
 # Remote hosts: the services bind /metrics to 127.0.0.1 unless told otherwise, so first start
@@ -53,3 +60,6 @@ scrape_configs:
           - "127.0.0.1:9117"
         labels:
           host: local
+    file_sd_configs:
+      - files: [../runs/local/prometheus-actors.json]  # written by `ctxnav cluster`, labels host: local
+        refresh_interval: 10s  # also finds the file when runs/local did not exist yet at start

@@ -7,7 +7,8 @@
 #     deploy/remote-actors.sh tcp/hostA:7447 8 --run myrun --num-envs 16
 #
 # ENDPOINT  the learner's Zenoh endpoint, e.g. tcp/hostA:7447 (every actor needs a direct route
-#           to it: peers do not forward for each other).
+#           to it: peers do not forward for each other), or a router's, with the extra flag
+#           --zenoh-config deploy/zenoh/client.json5 (docs/deploy.md, "a Zenoh router").
 # N         how many actors (default: the number of CPUs, at most 8).
 # extra     passed to every `ctxnav actor` (see `.venv/bin/ctxnav actor --help`); not --connect,
 #           --metrics-address or --metrics-port (set here) nor --actor-id (ids must differ; the

@@ -2,6 +2,34 @@
 # Set up, lint, and run the test suite. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+# tests/test_prometheus.py runs a real Prometheus. As root with apt-get (CI: a fresh Debian machine),
+# install Debian's package when it is missing, quietly, with `apt-get update` only if the install
+# needs it. A temporary policy-rc.d (exit 101) keeps dpkg from starting the package's service.
+install_prometheus() {
+    local log policy=/usr/sbin/policy-rc.d ours="" rc=0
+    local install=(apt-get install -y -qq --no-install-recommends prometheus)
+    log=$(mktemp)
+    if [ ! -e "$policy" ]; then
+        trap "rm -f $policy" EXIT
+        printf '#!/bin/sh\nexit 101\n' >"$policy" && chmod 755 "$policy" && ours=1
+    fi
+    DEBIAN_FRONTEND=noninteractive "${install[@]}" >"$log" 2>&1 ||
+        { apt-get update -qq >>"$log" 2>&1 && DEBIAN_FRONTEND=noninteractive "${install[@]}" >>"$log" 2>&1; } ||
+        rc=$?
+    if [ -n "$ours" ]; then
+        rm -f "$policy"
+        trap - EXIT
+    fi
+    [ "$rc" = 0 ] || tail -n 5 "$log" >&2
+    rm -f "$log"
+    return "$rc"
+}
+if ! command -v prometheus >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "installing prometheus (Debian package) for tests/test_prometheus.py" >&2
+    install_prometheus || echo "could not install prometheus: tests/test_prometheus.py will skip (and fail under CI)" >&2
+fi
+
 ./deploy/setup.sh
 .venv/bin/ruff check .
 exec .venv/bin/python -m pytest "$@"

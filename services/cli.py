@@ -18,19 +18,25 @@ from ctxnav.world.rooms import Splits
 from ctxnav.world.scene import WorldConfig
 
 
-def _add_world_args(p: argparse.ArgumentParser) -> None:
+def _add_world_args(p: argparse.ArgumentParser, defaults: bool = True) -> None:
+    """defaults=False (the experiment flags): unset flags stay None, so a --config file's values hold."""
+    width, height, step, cache = (
+        (RenderConfig.width, RenderConfig.height, NavigationConfig.grid_step, str(default_cache_dir()))
+        if defaults
+        else (None, None, None, None)
+    )
     g = p.add_argument_group("world")
-    g.add_argument("--width", type=int, default=RenderConfig.width, help="render width in pixels (default 400)")
-    g.add_argument("--height", type=int, default=RenderConfig.height, help="render height in pixels (default 300)")
+    g.add_argument("--width", type=int, default=width, help="render width in pixels (default 400)")
+    g.add_argument("--height", type=int, default=height, help="render height in pixels (default 300)")
     g.add_argument(
         "--grid-step",
         type=float,
-        default=NavigationConfig.grid_step,
+        default=step,
         help="metres between positions (default 0.5; 0.25 and 0.1 also work)",
     )
     g.add_argument(
         "--cache-dir",
-        default=str(default_cache_dir()),
+        default=cache,
         help="scene cache folder (default $CTXNAV_CACHE or ~/.cache/ctxnav); 'none' disables it",
     )
 
@@ -150,7 +156,7 @@ def _add_experiment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--entropy", type=float, help="entropy bonus coefficient (default 0.01)")
     g.add_argument("--reward-clip", type=float, help="clip rewards to [-c, c] in the update (default off)")
     g.add_argument("--seed", type=int, help="default 0")
-    _add_world_args(g)
+    _add_world_args(p, defaults=False)
 
 
 def _experiment(args: argparse.Namespace):
@@ -345,6 +351,14 @@ def cmd_evaluator(args: argparse.Namespace) -> int:
     )
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    from ctxnav.lifecycle import serve_until_signal
+    from ctxnav.services.router import DEFAULT_LISTEN, Router
+
+    listen = _endpoints(args.listen, args.zenoh_config, DEFAULT_LISTEN)
+    return serve_until_signal(Router(listen, args.connect, args.zenoh_config))
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     """Offline: the same evaluation as the evaluator service, for one checkpoint file."""
     import torch
@@ -367,7 +381,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     model.load_state_dict(state["model"])
     episodes = PAPER_EPISODES if args.full else args.episodes
     suite = EvaluationSuite(experiment, EvalConfig(episodes_per_pair=episodes, seed=args.seed))
-    results = suite.evaluate(model, Path(args.out_dir) / "pictures" / f"v{state['version']}")
+    results = suite.evaluate(model, Path(args.out_dir) / "pictures" / f"v{state['version']}", progress_seconds=1.0)
     write_reports(Path(args.out_dir), int(state["version"]), int(state["frames"]), results)
     print(f"weights version {state['version']} ({state['frames']} frames), {episodes} episodes per scene and target")
     print("\nwith the Done signal:\n" + markdown_table(results, mode="done"))
@@ -394,7 +408,7 @@ def cmd_cluster(args: argparse.Namespace) -> int:
     )
 
 
-SERVICES = ("learner", "actor", "evaluator", "cluster")
+SERVICES = ("learner", "actor", "evaluator", "router", "cluster")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -455,6 +469,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluator", help="the evaluator service (python -m ctxnav.services.evaluator)")
     _add_evaluator_args(p)
     p.set_defaults(func=cmd_evaluator)
+
+    p = sub.add_parser("router", help="a Zenoh router (zenohd's job) for client-mode services on other networks")
+    p.add_argument("--listen", nargs="+", help="endpoints (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
+    p.add_argument("--connect", nargs="*", default=[], help="other routers to connect to")
+    p.add_argument(
+        "--zenoh-config", help="a Zenoh json5 config, e.g. deploy/zenoh/router.json5 (mode is set to router)"
+    )
+    p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("eval", help="evaluate a checkpoint offline and print the paper's tables")
     p.add_argument("--checkpoint", required=True, help="a learner checkpoint (checkpoint-*.pt)")

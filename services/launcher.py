@@ -2,9 +2,10 @@
 
 It renders the train and test scenes into the cache first (in parallel, with progress), writes
 the run config, then starts the learner (the rendezvous peer on 127.0.0.1), the actors and the
-evaluator as processes, all Zenoh peers over loopback with multicast scouting off. It prints
-where the metrics and reports are, shows a status line scraped from the learner's /metrics, and
-on Ctrl-C (or SIGTERM, or the learner finishing its frame budget) stops everything cleanly.
+evaluator as processes, all Zenoh peers over loopback with multicast scouting off. It lists the
+actors for Prometheus (a targets file in the run dir), prints where the metrics and reports are,
+shows a status line scraped from the learner's /metrics, and on Ctrl-C (or SIGTERM, or the
+learner finishing its frame budget) stops everything cleanly.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from ctxnav.world.preview import scene_preview
 from ctxnav.world.scene import Scene
 
 LEARNER_METRICS, EVALUATOR_METRICS, FIRST_ACTOR_METRICS = 9100, 9102, 9110  # as deploy/prometheus.yml scrapes
+ACTOR_TARGETS = "prometheus-actors.json"  # in the run dir; deploy/prometheus.yml reads runs/local/'s (file_sd_configs)
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,16 @@ class ClusterConfig:
 def _scrape(port: int) -> dict[str, float]:
     text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=2).read().decode()
     return {s.name: s.value for family in text_string_to_metric_families(text) for s in family.samples}
+
+
+def write_actor_targets(path: Path, ports: list[int]) -> None:
+    """The actors' /metrics addresses as a Prometheus file_sd targets file: the config's static list
+    stops at 9117, and the cluster starts one actor per CPU beyond the first. The labels are the
+    static targets' own, so an actor listed in both is scraped once. Replaced atomically, since
+    Prometheus watches the file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps([{"targets": [f"127.0.0.1:{p}" for p in ports], "labels": {"host": "local"}}]) + "\n")
+    os.replace(tmp, path)
 
 
 def prepare(experiment: ExperimentConfig, run_dir: Path, workers: int) -> None:
@@ -128,10 +140,13 @@ def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
                 procs[name] = subprocess.Popen(
                     cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=nice
                 )
+        targets = run_dir / ACTOR_TARGETS
+        write_actor_targets(targets, [FIRST_ACTOR_METRICS + i for i in range(actors)])
         print(
             f"run {config.run!r}: learner on {endpoint}, {actors} actor(s), evaluator; logs in {logs}/\n"
             f"  metrics: learner http://127.0.0.1:{LEARNER_METRICS}/metrics, evaluator"
-            f" http://127.0.0.1:{EVALUATOR_METRICS}/metrics, actors from port {FIRST_ACTOR_METRICS}\n"
+            f" http://127.0.0.1:{EVALUATOR_METRICS}/metrics, actors from port {FIRST_ACTOR_METRICS}"
+            f" (Prometheus targets in {targets})\n"
             f"  reports: {run_dir / 'eval'}/table.md and results.jsonl; checkpoints in {run_dir / 'checkpoints'}\n"
             f"  Prometheus: prometheus --config.file=deploy/prometheus.yml; Ctrl-C stops everything",
             file=sys.stderr,
@@ -178,8 +193,10 @@ def _stop(procs: dict[str, subprocess.Popen]) -> None:
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
     deadline = time.monotonic() + 60
-    for p in procs.values():
+    for name, p in procs.items():
         try:
             p.wait(timeout=max(1.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
+            print(f"{name} did not stop within 60 s of SIGTERM: killed it", file=sys.stderr)
             p.kill()
+            p.wait()

@@ -30,7 +30,8 @@ schema version, every field's type, arrays (dtype, shape, byte length) and that 
 finite. Anything wrong is a `WireError` whose `reason` is one of `REASONS`: a service catches it
 in its receive path, calls `DropCounter.drop(kind, error)` and carries on.
 
-Sessions: there is no zenohd on PyPI, and none is needed. One Python session (the learner's)
+Sessions: no router is needed (`ctxnav router` is there for hosts that cannot reach the learner:
+every service then runs in client mode through it, docs/deploy.md). One Python session (the learner's)
 listens on a known TCP endpoint and is the rendezvous point; the others connect to it. Peers do
 not forward messages for one another: data only flows over a direct link. A service that only
 talks to the rendezvous session needs no listener; for any other pair (evaluator -> dashboard,
@@ -61,7 +62,7 @@ import math
 import re
 import threading
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -586,12 +587,41 @@ def session_config(
 
 
 def open_session(
-    listen: Sequence[str] = (), connect: Sequence[str] = (), config_file: str | Path | None = None
-) -> zenoh.Session:
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    config_file: str | Path | None = None,
+    stop: threading.Event | None = None,
+    max_backoff: float = 10.0,
+) -> zenoh.Session | None:
     """A peer session. Give the rendezvous service `listen` and the others `connect` (plus
     `listen=["tcp/<own address>:0"]` where they talk to each other, see the module docstring).
-    Close it when done: that undeclares everything it declared."""
-    return zenoh.open(session_config(listen, connect, config_file))
+    Close it when done: that undeclares everything it declared.
+
+    A peer session opens even if nothing answers yet; a client-mode one (`mode: "client"` in
+    `config_file`, e.g. deploy/zenoh/client.json5) fails while its router is down. With `stop`,
+    that is retried, waiting 0.5 s, 1 s, 2 s ... (at most `max_backoff`), so services start in any
+    order in client mode too; None only if `stop` is set meanwhile. (Zenoh's own infinite connect
+    timeout would block in Rust, deaf to SIGTERM.)
+    """
+    config = session_config(listen, connect, config_file)
+    for delay in _backoff(max_backoff):
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as error:
+            if stop is None or config.get_json("mode") != '"client"':
+                raise
+            log.info("cannot open the Zenoh session yet (%s); retrying in %.1f s", error, delay)
+        if stop.wait(delay):
+            return None
+    raise AssertionError("unreachable: _backoff never ends")
+
+
+def _backoff(max_backoff: float) -> Iterator[float]:
+    """Seconds to wait between retries: 0.5, 1, 2, ..., then `max_backoff` for ever."""
+    delay = 0.5
+    while True:
+        yield delay
+        delay = min(2 * delay, max_backoff)
 
 
 def declare_publisher(session: zenoh.Session, key: str, reliable_block: bool = True) -> zenoh.Publisher:
@@ -617,8 +647,9 @@ def fetch_with_retry(
     how late joiners wait for a learner that is not up yet. With `decode`, an answer that does not
     decode is dropped (counted in `drops` under `kind`) and asked for again, and the decoded value
     is returned. None if `stop` is set meanwhile."""
-    delay = 0.5
-    while not stop.is_set():
+    for delay in _backoff(max_backoff):
+        if stop.is_set():
+            return None
         payload = fetch(session, key, timeout)
         if payload:
             if decode is None:
@@ -630,8 +661,7 @@ def fetch_with_retry(
                     drops.drop(kind, error)
         log.info("no valid %s on %s yet; retrying in %.1f s", what, key, delay)
         stop.wait(delay)
-        delay = min(2 * delay, max_backoff)
-    return None
+    raise AssertionError("unreachable: _backoff never ends")
 
 
 def join_run(

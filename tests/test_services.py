@@ -386,6 +386,7 @@ def test_offline_eval_of_a_checkpoint_is_reproducible(cluster):
         )
         assert done.returncode == 0, done.stderr[-2000:]
         assert "| known scenes known targets | Ours |" in done.stdout and "without the Done signal" in done.stdout
+        assert "evaluating unseen_scenes_unseen_targets (no_done):" in done.stderr  # a progress line per run
         outputs.append(json.loads((out / "results.jsonl").read_text().splitlines()[-1])["results"])
     assert outputs[0] == outputs[1]  # fixed episodes and seeded sampling: two evaluations agree
 

@@ -105,7 +105,11 @@ class ActorService:
     def run(self) -> int:
         cfg = self.config
         port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
-        session = wire.open_session(connect=cfg.connect, config_file=cfg.zenoh_config)
+        session = wire.open_session(
+            connect=cfg.connect, config_file=cfg.zenoh_config, stop=self.stopping, max_backoff=cfg.max_backoff
+        )
+        if session is None:
+            return 0  # asked to stop before a client-mode session could open
         log.info(
             "actor %s of run %r connecting to %s; metrics on http://%s:%d/metrics",
             self.actor_id,

@@ -20,10 +20,13 @@ from pathlib import Path
 import torch
 
 from ctxnav import wire
+from ctxnav.learning.evaluate import Stopped
 from ctxnav.learning.experiment import ExperimentConfig, make_model, with_local_cache
 from ctxnav.learning.suite import PAPER_EPISODES, EvalConfig, EvaluationSuite, markdown_table
 from ctxnav.lifecycle import serve_until_signal
 from ctxnav.metrics import Metrics
+
+PROGRESS_SECONDS = 30.0  # an evaluation's status line in the log at most this often
 
 log = logging.getLogger("ctxnav.evaluator")
 
@@ -112,7 +115,9 @@ class EvaluatorService:
     def run(self) -> int:
         cfg = self.config
         port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
-        session = wire.open_session(connect=cfg.connect, config_file=cfg.zenoh_config)
+        session = wire.open_session(connect=cfg.connect, config_file=cfg.zenoh_config, stop=self.stopping)
+        if session is None:
+            return 0  # asked to stop before a client-mode session could open
         log.info(
             "evaluator of run %r; metrics on http://%s:%d/metrics; reports in %s",
             cfg.run,
@@ -151,7 +156,18 @@ class EvaluatorService:
             model.load_state_dict(wire.weights_state_dict(message))
             self.metrics.weights_version.set(message.version)
             t0 = time.monotonic()
-            results = suite.evaluate(model, Path(cfg.out_dir) / "pictures" / f"v{message.version}")
+            try:
+                # A half-done evaluation is worth nothing, and finishing one can take minutes (the
+                # launcher kills what has not stopped 60 s after SIGTERM): stop checks every step.
+                results = suite.evaluate(
+                    model,
+                    Path(cfg.out_dir) / "pictures" / f"v{message.version}",
+                    progress_seconds=PROGRESS_SECONDS,
+                    stop=self.stopping,
+                )
+            except Stopped:
+                log.info("stopped while evaluating version %d: that evaluation is not reported", message.version)
+                return
             last_frames = message.frames
             report(self.metrics, results)
             write_reports(Path(cfg.out_dir), message.version, message.frames, results)

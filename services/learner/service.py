@@ -201,7 +201,9 @@ class LearnerService:
         cfg = self.config
         torch.set_num_threads(1)  # small networks: one thread is fastest and leaves the cores to actors
         port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
-        session = wire.open_session(cfg.listen, cfg.connect, cfg.zenoh_config)
+        session = wire.open_session(cfg.listen, cfg.connect, cfg.zenoh_config, self.stopping)
+        if session is None:
+            return 0  # asked to stop before a client-mode session could open
         log.info(
             "learner of run %r on %s, metrics on http://%s:%d/metrics",
             cfg.run,

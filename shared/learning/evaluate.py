@@ -8,6 +8,7 @@ the same episode list gives the same numbers.
 
 from __future__ import annotations
 
+import threading
 from collections import defaultdict
 
 import numpy as np
@@ -16,15 +17,27 @@ from torch import nn
 
 from ctxnav.learning.collect import to_tensors
 from ctxnav.learning.vec_env import EpisodeStats, VecSearch
+from ctxnav.progress import Progress
 from ctxnav.world.navigation import DONE
 from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS, SearchEpisode, TargetMap
 
 
+class Stopped(Exception):
+    """`stop` was set before every episode was played: a partial evaluation is not reported."""
+
+
 @torch.inference_mode()
 def run_episodes(
-    model: nn.Module, episodes: list[SearchEpisode], make_vec, num_envs: int = 16, seed: int = 0, progress=None
+    model: nn.Module,
+    episodes: list[SearchEpisode],
+    make_vec,
+    num_envs: int = 16,
+    seed: int = 0,
+    progress: Progress | None = None,
+    stop: threading.Event | None = None,
 ) -> list[EpisodeStats]:
-    """Play every episode once. `make_vec(source, n)` builds the VecSearch (it knows the inputs)."""
+    """Play every episode once. `make_vec(source, n)` builds the VecSearch (it knows the inputs).
+    Checks `stop` every step, so that a service asked to stop mid-evaluation stops at once."""
     queue = iter(episodes)
     vec: VecSearch = make_vec(lambda: next(queue, None), min(num_envs, len(episodes)))
     generator = torch.Generator().manual_seed(seed)
@@ -32,6 +45,8 @@ def run_episodes(
     model.eval()
     results: list[EpisodeStats] = []
     while vec.active.any():
+        if stop is not None and stop.is_set():
+            raise Stopped(f"stopped after {len(results)} of {len(episodes)} episodes")
         inputs = {k: v[None] for k, v in to_tensors(vec.observe()).items()}
         logits, _, state = model(inputs, state, torch.from_numpy(vec.starts.copy())[None])
         actions = torch.multinomial(torch.softmax(logits[0], -1), 1, generator=generator)[:, 0].numpy()

@@ -32,6 +32,7 @@ from ctxnav.learning.experiment import (
 from ctxnav.learning.learner import Learner
 from ctxnav.learning.plots import curve_image
 from ctxnav.learning.vec_env import EpisodeStats
+from ctxnav.progress import Progress
 from ctxnav.world.task import SUCCESS, TaskConfig
 
 STATS_WINDOW = 200  # recent episodes the progress figures average over
@@ -132,6 +133,7 @@ def train_local(
             lambda src, n: make_vec(config, inputs, src, n),
             num_envs=config.num_envs,
             seed=config.seed,
+            progress=Progress(len(episodes_list), "final evaluation", "episodes", log_interval, stream),
         )
         final = summarize(results)
         if out:

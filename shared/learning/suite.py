@@ -13,6 +13,7 @@ drawn as trajectory maps (Fig. 5) and context-grid heat maps (Fig. 4).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from torch import nn
 from ctxnav.learning.evaluate import run_episodes, summarize
 from ctxnav.learning.experiment import AgentInputs, ExperimentConfig, build_scenes, load_inputs, make_sampler, make_vec
 from ctxnav.learning.plots import grid_figure, trajectory_map
+from ctxnav.progress import Progress
 from ctxnav.world.scene import Scene
 
 SPLITS = {
@@ -77,8 +79,18 @@ class EvaluationSuite:
             return exp.target_lists()  # the experiment trained on its own list: that is "known"
         return which
 
-    def evaluate(self, model: nn.Module, out_dir: str | Path | None = None, tag: str = "") -> dict:
-        """{split: {"done" | "no_done": summary}} over the configured splits and modes."""
+    def evaluate(
+        self,
+        model: nn.Module,
+        out_dir: str | Path | None = None,
+        tag: str = "",
+        progress_seconds: float | None = None,
+        stop: threading.Event | None = None,
+    ) -> dict:
+        """{split: {"done" | "no_done": summary}} over the configured splits and modes.
+
+        With `progress_seconds`, a status line per split and mode (episodes, rate, ETA) at most that
+        often on stderr: a full evaluation takes minutes. `stop` set meanwhile raises `Stopped`."""
         cfg = self.config
         results: dict[str, dict] = {}
         for split in cfg.splits:
@@ -90,14 +102,21 @@ class EvaluationSuite:
                 sampler = make_sampler(self.experiment, scenes, task=task, targets=self._targets(target_set))
                 sampler.rng = np.random.default_rng(cfg.seed)
                 episodes = sampler.fixed_episodes(cfg.episodes_per_pair, seed=cfg.seed)
+                mode = "done" if done else "no_done"
+                progress = (
+                    None
+                    if progress_seconds is None
+                    else Progress(len(episodes), f"evaluating {split} ({mode})", "episodes", progress_seconds)
+                )
                 stats = run_episodes(
                     model,
                     episodes,
                     lambda src, n, i=inputs: make_vec(self.experiment, i, src, n),
                     num_envs=cfg.num_envs,
                     seed=cfg.seed,
+                    progress=progress,
+                    stop=stop,
                 )
-                mode = "done" if done else "no_done"
                 results[split][mode] = summarize(stats)
                 if out_dir is not None and cfg.pictures:
                     self._pictures(

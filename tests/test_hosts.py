@@ -1,0 +1,320 @@
+"""Services on separate hosts: network namespaces joined by veth links stand in for the machines.
+
+Each namespace has its own interfaces, loopback and routes, so a service in one reaches another
+only over the links made here, as separate hosts on a LAN would, without leaving this machine.
+The addresses are from 198.18.0.0/15 (RFC 2544, set aside for network tests) and exist only
+inside the namespaces. Needs root and iproute2 (`ip netns`): elsewhere these tests are skipped,
+except under CI, where they must run.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from ctxnav import wire
+from tests.test_services import EXPERIMENT, free_port, wait_for
+
+REPO = Path(__file__).parent.parent
+CTXNAV = Path(sys.executable).parent / "ctxnav"  # the entry point next to this interpreter (.venv/bin/ctxnav)
+GET = "import sys, urllib.request; sys.stdout.write(urllib.request.urlopen(sys.argv[1], timeout=3).read().decode())"
+
+
+def _can_make_namespaces() -> str | None:
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    if shutil.which("ip") is None:
+        return "network namespaces need iproute2's `ip`"
+    probe = f"ctxnav-probe-{os.getpid()}"
+    made = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    if made.returncode != 0:
+        return f"`ip netns add` failed: {made.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", probe], check=True)
+    return None
+
+
+class Hosts:
+    """Namespaces as hosts, veth pairs as cables; runs processes on a host; removes it all at the end."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.names: dict[str, str] = {}
+        self.procs: list[subprocess.Popen] = []
+        self.env = {**os.environ, "CTXNAV_CACHE": str(tmp / "cache"), "PYTHONUNBUFFERED": "1"}
+
+    def host(self, name: str) -> None:
+        ns = f"ctxnav-{os.getpid()}-{name}"
+        self._ip("netns", "add", ns)
+        self.names[name] = ns
+        self._ip("-n", ns, "link", "set", "lo", "up")
+
+    def cable(self, a: str, address_a: str, b: str, address_b: str) -> None:
+        """A veth pair between hosts a and b with these /24 addresses, e.g. "198.18.0.1"."""
+        ends = ((a, f"to-{b}", address_a), (b, f"to-{a}", address_b))
+        (_, if_a, _), (_, if_b, _) = ends
+        self._ip(
+            "link", "add", if_a, "netns", self.names[a], "type", "veth", "peer", "name", if_b, "netns", self.names[b]
+        )
+        for host, interface, address in ends:
+            self._ip("-n", self.names[host], "addr", "add", f"{address}/24", "dev", interface)
+            self._ip("-n", self.names[host], "link", "set", interface, "up")
+
+    def run(self, host: str, *argv: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+        """Start argv on `host`; its output goes to a log file (the process's `log_path`)."""
+        log = open(self.tmp / f"{host}-{len(self.procs)}.log", "w")  # noqa: SIM115 - closed with the process
+        proc = subprocess.Popen(
+            ["ip", "netns", "exec", self.names[host], *argv],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env={**self.env, **(env or {})},
+            cwd=REPO,
+        )
+        proc.log_path = log.name  # type: ignore[attr-defined]
+        self.procs.append(proc)
+        return proc
+
+    def metrics(self, host: str, url: str) -> dict[tuple[str, tuple], float]:
+        """Scrape a /metrics URL from `host` (as a Prometheus there would); {} while unreachable."""
+        got = subprocess.run(
+            ["ip", "netns", "exec", self.names[host], sys.executable, "-c", GET, url], capture_output=True, text=True
+        )
+        if got.returncode != 0:
+            return {}
+        return {
+            (s.name, tuple(sorted(s.labels.items()))): s.value
+            for family in text_string_to_metric_families(got.stdout)
+            for s in family.samples
+        }
+
+    def metric(self, host: str, url: str, name: str, **labels: str) -> float:
+        return self.metrics(host, url).get((name, tuple(sorted(labels.items()))), float("nan"))
+
+    def reaches(self, host: str, address: str, port: int) -> bool:
+        """Whether a TCP connection from `host` to address:port is accepted."""
+        code = f"import socket; socket.create_connection(('{address}', {port}), timeout=2)"
+        argv = ["ip", "netns", "exec", self.names[host], sys.executable, "-c", code]
+        return subprocess.run(argv, capture_output=True).returncode == 0
+
+    def routes(self, host: str, address: str) -> bool:
+        """Whether `host` has any route to `address`."""
+        return (
+            subprocess.run(["ip", "-n", self.names[host], "route", "get", address], capture_output=True).returncode == 0
+        )
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=20)
+        for ns in self.names.values():
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+    @staticmethod
+    def _ip(*args: str) -> None:
+        subprocess.run(["ip", *args], check=True, capture_output=True)
+
+
+@pytest.fixture()
+def hosts(tmp_path):
+    why_not = _can_make_namespaces()
+    if why_not:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must run the multi-host tests, but {why_not}")
+        pytest.skip(why_not)
+    h = Hosts(tmp_path)
+    yield h
+    h.close()
+
+
+def stop(proc: subprocess.Popen, timeout: float = 30.0) -> int:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise AssertionError("no exit after SIGTERM; log:\n" + Path(proc.log_path).read_text()[-3000:]) from None
+
+
+def test_actors_on_another_host_join_the_learners_endpoint(hosts):
+    """docs/deploy.md, "Several hosts": the learner listens on its address, remote-actors.sh starts
+    actors on host B, and each side's /metrics is scraped from the other host."""
+    hosts.host("a")
+    hosts.host("b")
+    hosts.cable("a", "198.18.0.1", "b", "198.18.0.2")
+    learner_metrics, actor_metrics = "http://198.18.0.1:9100/metrics", "http://198.18.0.2:{}/metrics"
+    learner = hosts.run(
+        "a",
+        sys.executable,
+        "-m",
+        "ctxnav.services.learner",
+        "--run",
+        "exp1",
+        "--listen",
+        "tcp/198.18.0.1:7447",
+        "--metrics-address",
+        "198.18.0.1",
+        "--checkpoint-dir",
+        str(hosts.tmp / "checkpoints"),
+        *EXPERIMENT,
+    )
+    actors = hosts.run(
+        "b",
+        "bash",
+        "deploy/remote-actors.sh",
+        "tcp/198.18.0.1:7447",
+        "2",
+        "--run",
+        "exp1",
+        env={"SKIP_SETUP": "1", "CTXNAV": str(CTXNAV), "METRICS_ADDRESS": "198.18.0.2"},
+    )
+    procs = [learner, actors]
+    wait_for(
+        "both remote actors alive at the learner",
+        lambda: hosts.metric("b", learner_metrics, "ctxnav_actors_alive") == 2,
+        procs=procs,
+    )
+    wait_for(
+        "the learner to train on remote rollouts",
+        lambda: hosts.metric("b", learner_metrics, "ctxnav_weights_version", service="learner") >= 5,
+        procs=procs,
+    )
+    for port in (9110, 9111):
+        wait_for(
+            f"the actor on port {port} to act on broadcast weights",
+            lambda port=port: (
+                hosts.metric("a", actor_metrics.format(port), "ctxnav_weights_version", service="actor") >= 1
+            ),
+            procs=procs,
+        )
+    assert hosts.metric("b", learner_metrics, "ctxnav_rollouts_received_total") > 0
+    assert stop(actors) == 0, Path(actors.log_path).read_text()[-3000:]
+    wait_for(
+        "the actors' liveliness to go",
+        lambda: hosts.metric("b", learner_metrics, "ctxnav_actors_alive") == 0,
+        procs=[learner],
+    )
+    assert stop(learner) == 0
+
+
+def test_client_mode_services_talk_only_through_a_router(hosts):
+    """docs/deploy.md, "A Zenoh router": learner and actor hosts have no route to each other, only
+    to the router host in between; with deploy/zenoh/client.json5 they train through it."""
+    for name in ("learner", "router", "actor"):
+        hosts.host(name)
+    hosts.cable("learner", "198.18.1.2", "router", "198.18.1.1")
+    hosts.cable("actor", "198.18.2.2", "router", "198.18.2.1")
+    client = str(REPO / "deploy" / "zenoh" / "client.json5")
+    learner = hosts.run(
+        "learner",
+        sys.executable,
+        "-m",
+        "ctxnav.services.learner",
+        "--run",
+        "exp1",
+        "--zenoh-config",
+        client,
+        "--connect",
+        "tcp/198.18.1.1:7447",
+        "--checkpoint-dir",
+        str(hosts.tmp / "checkpoints"),
+        *EXPERIMENT,
+    )
+    actor = hosts.run(
+        "actor",
+        sys.executable,
+        "-m",
+        "ctxnav.services.actor",
+        "--run",
+        "exp1",
+        "--zenoh-config",
+        client,
+        "--connect",
+        "tcp/198.18.2.1:7447",
+        "--metrics-port",
+        "9110",
+    )
+    # Started last: client-mode services wait for their router, so the order does not matter.
+    for proc in (learner, actor):
+        wait_for(
+            "a client-mode service to wait for the router",
+            lambda proc=proc: "cannot open the Zenoh session yet" in Path(proc.log_path).read_text(),
+            procs=[learner, actor],
+        )
+    router = hosts.run(
+        "router", str(CTXNAV), "router", "--zenoh-config", str(REPO / "deploy" / "zenoh" / "router.json5")
+    )
+    procs = [router, learner, actor]
+    learner_metrics, actor_metrics = "http://127.0.0.1:9100/metrics", "http://127.0.0.1:9110/metrics"
+    wait_for("the router to listen", lambda: hosts.reaches("actor", "198.18.2.1", 7447), procs=procs)
+    assert not hosts.routes("actor", "198.18.1.2") and not hosts.routes("learner", "198.18.2.2")
+    wait_for(
+        "the actor's liveliness through the router",
+        lambda: hosts.metric("learner", learner_metrics, "ctxnav_actors_alive") == 1,
+        procs=procs,
+    )
+    wait_for(
+        "the learner to train on forwarded rollouts",
+        lambda: hosts.metric("learner", learner_metrics, "ctxnav_weights_version", service="learner") >= 5,
+        procs=procs,
+    )
+    wait_for(
+        "the actor to act on forwarded weights",
+        lambda: hosts.metric("actor", actor_metrics, "ctxnav_weights_version", service="actor") >= 1,
+        procs=procs,
+    )
+    for proc in (actor, learner, router):
+        assert stop(proc) == 0, Path(proc.log_path).read_text()[-3000:]
+
+
+def test_the_router_forwards_between_client_sessions_on_loopback(tmp_path):
+    """`ctxnav router` alone (no namespaces needed): client sessions opened before it is up wait for
+    it, then exchange data through it; a client-mode service waiting for it stops on SIGTERM."""
+    port = free_port()
+    client = str(REPO / "deploy" / "zenoh" / "client.json5")
+    endpoint = f"tcp/127.0.0.1:{port}"
+    log = tmp_path / "actor.log"
+    actor = subprocess.Popen(
+        [str(CTXNAV), "actor", "--zenoh-config", client, "--connect", endpoint, "--metrics-port", "0"],
+        stdout=open(log, "w"),  # noqa: SIM115 - closed with the process
+        stderr=subprocess.STDOUT,
+    )
+    actor.log_path = str(log)  # type: ignore[attr-defined]
+    wait_for("the actor to wait for its router", lambda: "cannot open the Zenoh session yet" in log.read_text())
+    assert stop(actor) == 0
+
+    opened: list = []
+    waiting = threading.Event()  # never set: keep trying
+    opener = threading.Thread(
+        target=lambda: opened.extend(
+            wire.open_session(connect=[endpoint], config_file=client, stop=waiting) for _ in "ab"
+        )
+    )
+    opener.start()
+    time.sleep(1.0)  # the sessions are now retrying
+    router = subprocess.Popen(
+        [str(CTXNAV), "router", "--listen", endpoint],
+        stdout=open(tmp_path / "router.log", "w"),  # noqa: SIM115 - closed with the process
+        stderr=subprocess.STDOUT,
+    )
+    router.log_path = str(tmp_path / "router.log")  # type: ignore[attr-defined]
+    opener.join(timeout=30)
+    assert len(opened) == 2, "client sessions did not open once the router was up"
+    try:
+        got: list[bytes] = []
+        sub = opened[0].declare_subscriber("ctxnav/test/x", lambda s: got.append(s.payload.to_bytes()))
+        wait_for("data through the router", lambda: opened[1].put("ctxnav/test/x", b"hi") or got, procs=[router])
+        assert got[0] == b"hi"
+        sub.undeclare()
+    finally:
+        for session in opened:
+            session.close()
+    assert stop(router) == 0
+    assert "listening on" in Path(router.log_path).read_text()
