@@ -143,6 +143,29 @@ def stop(proc: subprocess.Popen, timeout: float = 30.0) -> int:
         raise AssertionError("no exit after SIGTERM; log:\n" + Path(proc.log_path).read_text()[-3000:]) from None
 
 
+def wait_for_training(
+    hosts: Hosts, learner: tuple[str, str], actors: list[tuple[str, str]], procs: list[subprocess.Popen]
+) -> None:
+    """Every actor alive at the learner, the learner's version advancing on their rollouts, and each
+    actor acting on broadcast weights; each /metrics scraped from the (host, URL) given."""
+    wait_for(
+        f"{len(actors)} actor(s) alive at the learner",
+        lambda: hosts.metric(*learner, "ctxnav_actors_alive") == len(actors),
+        procs=procs,
+    )
+    wait_for(
+        "the learner to train on the actors' rollouts",
+        lambda: hosts.metric(*learner, "ctxnav_weights_version", service="learner") >= 5,
+        procs=procs,
+    )
+    for actor in actors:
+        wait_for(
+            f"the actor at {actor} to act on broadcast weights",
+            lambda actor=actor: hosts.metric(*actor, "ctxnav_weights_version", service="actor") >= 1,
+            procs=procs,
+        )
+
+
 def test_actors_on_another_host_join_the_learners_endpoint(hosts):
     """docs/deploy.md, "Several hosts": the learner listens on its address, remote-actors.sh starts
     actors on host B, and each side's /metrics is scraped from the other host."""
@@ -176,24 +199,12 @@ def test_actors_on_another_host_join_the_learners_endpoint(hosts):
         env={"SKIP_SETUP": "1", "CTXNAV": str(CTXNAV), "METRICS_ADDRESS": "198.18.0.2"},
     )
     procs = [learner, actors]
-    wait_for(
-        "both remote actors alive at the learner",
-        lambda: hosts.metric("b", learner_metrics, "ctxnav_actors_alive") == 2,
-        procs=procs,
+    wait_for_training(
+        hosts,
+        ("b", learner_metrics),
+        [("a", actor_metrics.format(port)) for port in (9110, 9111)],
+        procs,
     )
-    wait_for(
-        "the learner to train on remote rollouts",
-        lambda: hosts.metric("b", learner_metrics, "ctxnav_weights_version", service="learner") >= 5,
-        procs=procs,
-    )
-    for port in (9110, 9111):
-        wait_for(
-            f"the actor on port {port} to act on broadcast weights",
-            lambda port=port: (
-                hosts.metric("a", actor_metrics.format(port), "ctxnav_weights_version", service="actor") >= 1
-            ),
-            procs=procs,
-        )
     assert hosts.metric("b", learner_metrics, "ctxnav_rollouts_received_total") > 0
     assert stop(actors) == 0, Path(actors.log_path).read_text()[-3000:]
     wait_for(
@@ -255,21 +266,7 @@ def test_client_mode_services_talk_only_through_a_router(hosts):
     learner_metrics, actor_metrics = "http://127.0.0.1:9100/metrics", "http://127.0.0.1:9110/metrics"
     wait_for("the router to listen", lambda: hosts.reaches("actor", "198.18.2.1", 7447), procs=procs)
     assert not hosts.routes("actor", "198.18.1.2") and not hosts.routes("learner", "198.18.2.2")
-    wait_for(
-        "the actor's liveliness through the router",
-        lambda: hosts.metric("learner", learner_metrics, "ctxnav_actors_alive") == 1,
-        procs=procs,
-    )
-    wait_for(
-        "the learner to train on forwarded rollouts",
-        lambda: hosts.metric("learner", learner_metrics, "ctxnav_weights_version", service="learner") >= 5,
-        procs=procs,
-    )
-    wait_for(
-        "the actor to act on forwarded weights",
-        lambda: hosts.metric("actor", actor_metrics, "ctxnav_weights_version", service="actor") >= 1,
-        procs=procs,
-    )
+    wait_for_training(hosts, ("learner", learner_metrics), [("actor", actor_metrics)], procs)
     for proc in (actor, learner, router):
         assert stop(proc) == 0, Path(proc.log_path).read_text()[-3000:]
 
