@@ -7,7 +7,7 @@ import json
 import logging
 import os
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 
 from ctxnav.world.cache import default_cache_dir
@@ -252,6 +252,13 @@ def _add_learner_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-seconds", type=float, help="stop after this long")
 
 
+def _config_from_flags(cls, args: argparse.Namespace, **values):
+    """A config dataclass (a service's, the cluster's) from the flags named like its fields;
+    `values` (endpoints, renamed flags) override. Fields without a flag keep their defaults."""
+    flags = {f.name: getattr(args, f.name) for f in fields(cls) if hasattr(args, f.name)}
+    return cls(**{**flags, **values})
+
+
 def _endpoints(given: list[str] | None, zenoh_config: str | None, default: tuple[str, ...]) -> tuple[str, ...]:
     """Endpoints from the flag; else the Zenoh config file's (none here); else the default."""
     return tuple(given) if given else (() if zenoh_config else default)
@@ -260,18 +267,11 @@ def _endpoints(given: list[str] | None, zenoh_config: str | None, default: tuple
 def cmd_learner(args: argparse.Namespace) -> int:
     from ctxnav.services.learner.service import LearnerServiceConfig, serve
 
-    config = LearnerServiceConfig(
-        run=args.run,
+    config = _config_from_flags(
+        LearnerServiceConfig,
+        args,
         listen=_endpoints(args.listen, args.zenoh_config, LearnerServiceConfig.listen),
         connect=tuple(args.connect),
-        metrics_address=args.metrics_address,
-        metrics_port=args.metrics_port,
-        checkpoint_dir=args.checkpoint_dir,
-        checkpoint_seconds=args.checkpoint_seconds,
-        keep_checkpoints=args.keep_checkpoints,
-        broadcast_every=args.broadcast_every,
-        zenoh_config=args.zenoh_config,
-        max_seconds=args.max_seconds,
     )
     return serve(_experiment(args), config)
 
@@ -305,20 +305,8 @@ def _add_actor_args(p: argparse.ArgumentParser) -> None:
 def cmd_actor(args: argparse.Namespace) -> int:
     from ctxnav.services.actor.service import ActorServiceConfig, serve
 
-    return serve(
-        ActorServiceConfig(
-            run=args.run,
-            connect=_endpoints(args.connect, args.zenoh_config, ActorServiceConfig.connect),
-            actor_id=args.actor_id,
-            num_envs=args.num_envs,
-            seed=args.seed,
-            metrics_address=args.metrics_address,
-            metrics_port=args.metrics_port,
-            max_seconds=args.max_seconds,
-            zenoh_config=args.zenoh_config,
-            cache_dir=args.cache_dir,
-        )
-    )
+    connect = _endpoints(args.connect, args.zenoh_config, ActorServiceConfig.connect)
+    return serve(_config_from_flags(ActorServiceConfig, args, connect=connect))
 
 
 def _add_evaluator_args(p: argparse.ArgumentParser) -> None:
@@ -334,21 +322,8 @@ def _add_evaluator_args(p: argparse.ArgumentParser) -> None:
 def cmd_evaluator(args: argparse.Namespace) -> int:
     from ctxnav.services.evaluator.service import EvaluatorServiceConfig, serve
 
-    return serve(
-        EvaluatorServiceConfig(
-            run=args.run,
-            connect=_endpoints(args.connect, args.zenoh_config, EvaluatorServiceConfig.connect),
-            metrics_address=args.metrics_address,
-            metrics_port=args.metrics_port,
-            every_frames=args.every_frames,
-            episodes_per_pair=args.episodes,
-            full=args.full,
-            out_dir=args.out_dir,
-            max_seconds=args.max_seconds,
-            zenoh_config=args.zenoh_config,
-            cache_dir=args.cache_dir,
-        )
-    )
+    connect = _endpoints(args.connect, args.zenoh_config, EvaluatorServiceConfig.connect)
+    return serve(_config_from_flags(EvaluatorServiceConfig, args, connect=connect, episodes_per_pair=args.episodes))
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -394,18 +369,7 @@ def cmd_cluster(args: argparse.Namespace) -> int:
     """The main job: a learner, actors and an evaluator, as processes on Zenoh peers over loopback."""
     from ctxnav.services.launcher import ClusterConfig, run_cluster
 
-    return run_cluster(
-        _experiment(args),
-        ClusterConfig(
-            run=args.run,
-            run_dir=args.run_dir,
-            actors=args.actors,
-            zenoh_port=args.zenoh_port,
-            eval_every_frames=args.eval_every_frames,
-            workers=args.workers,
-            max_seconds=args.max_seconds,
-        ),
-    )
+    return run_cluster(_experiment(args), _config_from_flags(ClusterConfig, args))
 
 
 SERVICES = ("learner", "actor", "evaluator", "router", "cluster")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import socket
 import subprocess
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
 from ctxnav.metrics import Metrics
+from tests.helpers import free_port
 
 DEPLOY = Path(__file__).parent.parent / "deploy"
 CLIENT_ROLES = ("actor", "evaluator", "stranger")  # certificate CNs ctxnav-<role>; "stranger" is in no ACL subject
@@ -122,12 +122,6 @@ def _config(tmp: Path, name: str, port: int, role: str = "actor") -> Path:
     return path
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def tls_dir(tmp_path_factory) -> Path:
     """A throwaway CA with learner and actor certificates, as docs/deploy.md makes them."""
@@ -137,7 +131,7 @@ def tls_dir(tmp_path_factory) -> Path:
 
 
 def test_mutual_tls_configs_carry_rollouts_and_weights(tls_dir):
-    port = _free_port()
+    port = free_port()
     keys = wire.Keys("default")
     learner = wire.open_session(config_file=_config(tls_dir, "tls-peer.json5", port))
     actor = wire.open_session(config_file=_config(tls_dir, "tls-client.json5", port))
@@ -159,7 +153,7 @@ def test_mutual_tls_configs_carry_rollouts_and_weights(tls_dir):
 
 
 def test_a_client_without_a_certificate_is_refused(tls_dir):
-    port = _free_port()
+    port = free_port()
     client = _config(tls_dir, "tls-client.json5", port)
     text = re.sub(r"\n\s*connect_(private_key|certificate):[^\n]*", "", client.read_text())
     client.write_text(text.replace("enable_mtls: true", "enable_mtls: false"))
@@ -186,7 +180,7 @@ def _what_gets_through(tls_dir: Path, role: str) -> set[str]:
     subscriber; the client tries everything a service of any role does, on the run "exp1" (the
     file names no run). Positive outcomes are awaited up to 15 s, then 2 s more for forged ones.
     """
-    port = _free_port()
+    port = free_port()
     keys = wire.Keys("exp1")
     learner = wire.open_session(config_file=_config(tls_dir, "access-control.json5", port))
     client = wire.open_session(config_file=_config(tls_dir, "tls-client.json5", port, role))
@@ -245,7 +239,7 @@ def test_access_control_gives_each_certificate_only_its_role(tls_dir, role, allo
 
 def test_without_access_control_a_certificate_can_forge_weights(tls_dir):
     """The control for the test above: the same traffic over plain mTLS lets forged weights in."""
-    port = _free_port()
+    port = free_port()
     keys = wire.Keys("exp1")
     learner = wire.open_session(config_file=_config(tls_dir, "tls-peer.json5", port))
     actor = wire.open_session(config_file=_config(tls_dir, "tls-client.json5", port, "stranger"))

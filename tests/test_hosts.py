@@ -22,7 +22,8 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
-from tests.test_services import EXPERIMENT, free_port, wait_for
+from tests.helpers import free_port, wait_for
+from tests.test_services import EXPERIMENT
 
 REPO = Path(__file__).parent.parent
 CTXNAV = Path(sys.executable).parent / "ctxnav"  # the entry point next to this interpreter (.venv/bin/ctxnav)

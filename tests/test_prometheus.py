@@ -21,7 +21,8 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav.services.launcher import ACTOR_TARGETS, EVALUATOR_METRICS, FIRST_ACTOR_METRICS, LEARNER_METRICS
-from tests.test_services import EXPERIMENT, free_port, metric
+from tests.helpers import free_port
+from tests.test_services import EXPERIMENT, metric
 
 REPO = Path(__file__).parent.parent
 CONFIG = REPO / "deploy" / "prometheus.yml"

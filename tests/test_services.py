@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,6 +17,7 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
+from tests.helpers import free_port, wait_for
 
 EXPERIMENT = [
     "--rooms",
@@ -33,12 +33,6 @@ EXPERIMENT = [
     "--num-envs",
     "8",
 ]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Cluster:
@@ -104,20 +98,6 @@ def metric(port: int, name: str, **labels) -> float:
         return float("nan")
     key = (name, tuple(sorted(labels.items())))
     return values.get(key, float("nan"))
-
-
-def wait_for(what: str, condition, timeout: float = 90.0, procs=()) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return
-        for p in procs:
-            if p.poll() is not None:
-                raise AssertionError(
-                    f"{what}: process exited with {p.returncode}; log:\n" + Path(p.log_path).read_text()[-3000:]
-                )
-        time.sleep(0.5)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import queue
-import socket
 import time
 
 import msgpack
@@ -25,6 +24,7 @@ from ctxnav.wire import Keys, WireError
 from ctxnav.world.render import RenderConfig
 from ctxnav.world.scene import WorldConfig
 from ctxnav.world.task import SUCCESS
+from tests.helpers import free_port
 
 LSTM = ModelConfig(name="ours_lstm", feature_dim=8, hidden=16, lstm_layers=2)
 EPISODES = [
@@ -373,12 +373,6 @@ def test_every_key_lives_under_the_run_prefix_and_wildcards_match():
 # ---- real Zenoh ---------------------------------------------------------------------------
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
 def two_sessions():
     """A listening session (the rendezvous point) and one connected to it, over loopback TCP."""
@@ -515,3 +509,20 @@ def test_deploy_zenoh_configs_load_and_take_our_endpoints():
     assert json.loads(bare.get_json("listen/endpoints")) == [] and json.loads(bare.get_json("mode")) == "peer"
     with pytest.raises(ValueError, match="zenoh config"):
         wire.session_config(config_file=files[0].parent / "missing.json5")
+
+
+def test_a_client_session_without_its_router_retries_until_stopped():
+    """Client mode fails while the router is down: without `stop` that is an error, with it a retry
+    (with backoff) that a stop request ends with None."""
+    import threading
+    from pathlib import Path
+
+    client = Path(__file__).parent.parent / "deploy" / "zenoh" / "client.json5"
+    nowhere = [f"tcp/127.0.0.1:{free_port()}"]
+    with pytest.raises(zenoh.ZError):
+        wire.open_session(connect=nowhere, config_file=client)
+    stop = threading.Event()
+    threading.Timer(1.5, stop.set).start()
+    t0 = time.monotonic()
+    assert wire.open_session(connect=nowhere, config_file=client, stop=stop) is None
+    assert 1.4 < time.monotonic() - t0 < 5.0  # it kept trying until the stop, then returned at once
