@@ -147,7 +147,8 @@ def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
             f"  metrics: learner http://127.0.0.1:{LEARNER_METRICS}/metrics, evaluator"
             f" http://127.0.0.1:{EVALUATOR_METRICS}/metrics, actors from port {FIRST_ACTOR_METRICS}"
             f" (Prometheus targets in {targets})\n"
-            f"  reports: {run_dir / 'eval'}/table.md and results.jsonl; checkpoints in {run_dir / 'checkpoints'}\n"
+            f"  reports: {run_dir / 'eval'}/table.md, history.png and results.jsonl;"
+            f" checkpoints in {run_dir / 'checkpoints'}\n"
             f"  Prometheus: prometheus --config.file=deploy/prometheus.yml; Ctrl-C stops everything",
             file=sys.stderr,
         )

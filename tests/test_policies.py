@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from ctxnav.context.grid import GridConfig
-from ctxnav.models.policies import MODELS, ModelConfig, build_model, example_inputs
+from ctxnav.models.policies import MODELS, TARGET_ID, ModelConfig, build_model, example_inputs
 
 
 def inputs(spec, t=3, b=2):
@@ -44,6 +44,29 @@ def test_lstm_resets_its_state_at_episode_starts():
     assert torch.allclose(logits[2:], later, atol=1e-6)
     fresh, _, _ = model(x, model.initial_state(1), torch.zeros(4, 1, dtype=torch.bool))
     assert not torch.allclose(logits[:2], fresh[:2])  # before the start, the given state mattered
+
+
+def test_lstm_over_stretches_equals_stepping_one_step_at_a_time():
+    """The forward pass runs the LSTM once per stretch between episode starts; the reference
+    resets and steps it one time step at a time."""
+    torch.manual_seed(0)
+    config = ModelConfig(name="ours_lstm", feature_dim=32, hidden=16, lstm_layers=2)
+    model = build_model(config, GridConfig())
+    x = inputs(config.spec, t=7, b=3)
+    starts = torch.rand(7, 3) < 0.25
+    state = tuple(torch.randn_like(s) for s in model.initial_state(3))
+    logits, values, (h, c) = model(x, state, starts)
+
+    h_ref, c_ref = state
+    embedded = model.embed({k: v.flatten(0, 1) for k, v in x.items() if k != TARGET_ID}).view(7, 3, -1)
+    outs = []
+    for i in range(7):
+        keep = (~starts[i]).float().view(1, 3, 1)
+        y, (h_ref, c_ref) = model.lstm(embedded[i : i + 1], (h_ref * keep, c_ref * keep))
+        outs.append(y[0])
+    reference = model.policy(torch.stack(outs).flatten(0, 1)).view(7, 3, -1)
+    assert torch.allclose(logits, reference, atol=1e-6)
+    assert torch.allclose(h, h_ref, atol=1e-6) and torch.allclose(c, c_ref, atol=1e-6)
 
 
 def test_unknown_model_and_bad_sizes_are_named():

@@ -11,6 +11,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import cv2
 import msgpack
 import numpy as np
 import pytest
@@ -397,3 +398,25 @@ def test_an_actor_survives_a_bad_run_config(cluster):
     finally:
         queryable.undeclare()
         session.close()
+
+
+def test_reports_add_a_history_picture_from_the_second_evaluation_on(tmp_path):
+    from ctxnav.learning.suite import SPLIT_COLOURS, SPLITS
+    from ctxnav.services.evaluator.service import write_reports
+
+    def results(success: float) -> dict:
+        out = {}
+        for k, split in enumerate(SPLITS):  # apart, so that no curve hides another
+            s = success + 0.15 * k
+            m = {"episodes": 10, "success": s, "spl": s / 2, "lost_failure": 0.0, "done_failure": 0.0}
+            out[split] = {"done": {"overall": m, "rooms": {"kitchen": m}}}
+        return out
+
+    write_reports(tmp_path, 10, 1000, results(0.1))
+    assert (tmp_path / "table.md").exists() and not (tmp_path / "history.png").exists()
+    write_reports(tmp_path, 20, 2000, results(0.6))
+    image = cv2.imread(str(tmp_path / "history.png"))
+    assert image is not None and image.shape == (420, 900, 3)
+    for split, colour in SPLIT_COLOURS.items():  # each split's curve, not only its legend entry (~60 pixels)
+        assert (image == colour).all(axis=2).sum() > 300, split
+    assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 2

@@ -3,8 +3,9 @@
 Every `every_frames` learned frames it runs the evaluation suite (the paper's three splits, with
 and without Done, on a fixed seeded episode list) and reports per split and room type: success,
 SPL, lost- and done-failure rates and mean episode length, as Prometheus gauges, as JSON lines
-(`results.jsonl`), as a markdown table laid out like the paper's Table I (`table.md`), and as
-trajectory maps and grid heat maps of a few episodes (`pictures/v<version>/`). It also publishes
+(`results.jsonl`), as a markdown table laid out like the paper's Table I (`table.md`), as a
+picture of success and SPL per split over the frames learned (`history.png`), and as trajectory
+maps and grid heat maps of a few episodes (`pictures/v<version>/`). It also publishes
 each result on the run's evaluation key.
 """
 
@@ -17,12 +18,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import torch
 
 from ctxnav import wire
 from ctxnav.learning.evaluate import Stopped
 from ctxnav.learning.experiment import ExperimentConfig, make_model, with_local_cache
-from ctxnav.learning.suite import PAPER_EPISODES, EvalConfig, EvaluationSuite, markdown_table
+from ctxnav.learning.suite import PAPER_EPISODES, EvalConfig, EvaluationSuite, history_image, markdown_table
 from ctxnav.lifecycle import serve_until_signal
 from ctxnav.metrics import Metrics
 
@@ -91,6 +93,9 @@ def write_reports(out: Path, version: int, frames: int, results: dict) -> None:
     tmp = out / "table.md.tmp"
     tmp.write_text("\n".join(tables))
     tmp.replace(out / "table.md")
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines() if line.strip()]
+    if len(records) >= 2:  # a curve needs two evaluations
+        cv2.imwrite(str(out / "history.png"), history_image(records, f"evaluations up to version {version}"))
 
 
 class EvaluatorService:

@@ -1,6 +1,8 @@
-"""Pictures of learning: the learning curve, trajectory maps (Fig. 5), context-grid heat maps (Fig. 4)."""
+"""Pictures of learning: learning and evaluation curves, trajectory maps (Fig. 5), context-grid heat maps (Fig. 4)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -12,31 +14,56 @@ from ctxnav.world.task import SearchEpisode
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def curve_image(points: list[dict], title: str, width: int = 720, height: int = 360) -> np.ndarray:
-    """BGR image of `success` and `spl` (0..1) over `seconds` from `curve.jsonl` points."""
-    img = np.full((height, width, 3), 255, np.uint8)
-    left, right, top, bottom = 60, 20, 40, 50
-    w, h = width - left - right, height - top - bottom
-    t_max = max(p["seconds"] for p in points) or 1.0
+@dataclass(frozen=True)
+class Line:
+    """One curve of a `curve_image`: the point key it plots (0..1), its legend label and look."""
 
-    def xy(t: float, v: float) -> tuple[int, int]:
-        return int(left + w * t / t_max), int(top + h * (1.0 - v))
+    key: str
+    label: str
+    colour: tuple[int, int, int]  # BGR
+    thickness: int = 2
+
+
+TRAINING_LINES = (Line("success", "success", (60, 160, 60)), Line("spl", "SPL", (200, 90, 40)))
+
+
+def curve_image(
+    points: list[dict],
+    title: str,
+    lines: tuple[Line, ...] = TRAINING_LINES,
+    x_key: str = "seconds",
+    x_unit: tuple[float, str] = (60.0, "minutes"),
+    width: int = 720,
+    height: int = 360,
+) -> np.ndarray:
+    """BGR image of measures in 0..1 (`lines`) over `x_key`, ticked in `x_unit` (divisor, name):
+    the training curve of `curve.jsonl` points over minutes, the evaluator's history over frames."""
+    img = np.full((height, width, 3), 255, np.uint8)
+    left, right, top, bottom = 60, 20, 40 + 18 * ((len(lines) + 2) // 3), 50
+    w, h = width - left - right, height - top - bottom
+    x_max = max(p[x_key] for p in points) or 1.0
+    divisor, unit = x_unit
+
+    def xy(x: float, v: float) -> tuple[int, int]:
+        return int(left + w * x / x_max), int(top + h * (1.0 - v))
 
     for v in np.linspace(0, 1, 6):
-        cv2.line(img, xy(0, v), xy(t_max, v), (225, 225, 225), 1)
+        cv2.line(img, xy(0, v), xy(x_max, v), (225, 225, 225), 1)
         cv2.putText(img, f"{v:.1f}", (10, xy(0, v)[1] + 4), _FONT, 0.4, (90, 90, 90), 1, cv2.LINE_AA)
-    for m in range(0, int(t_max // 60) + 1, max(1, int(t_max // 60) // 10)):
-        x = xy(m * 60, 0)[0]
+    ticks = max(1, int(x_max // divisor) // 10)
+    for m in range(0, int(x_max // divisor) + 1, ticks):
+        x = xy(m * divisor, 0)[0]
         cv2.putText(img, f"{m}", (x - 4, height - bottom + 18), _FONT, 0.4, (90, 90, 90), 1, cv2.LINE_AA)
-    cv2.putText(img, "minutes", (width // 2 - 30, height - 12), _FONT, 0.45, (60, 60, 60), 1, cv2.LINE_AA)
+    cv2.putText(img, unit, (width // 2 - 4 * len(unit), height - 12), _FONT, 0.45, (60, 60, 60), 1, cv2.LINE_AA)
     cv2.rectangle(img, (left, top), (left + w, top + h), (120, 120, 120), 1)
-    for key, colour in (("success", (60, 160, 60)), ("spl", (200, 90, 40))):
-        line = np.array([xy(p["seconds"], p[key]) for p in points], np.int32)
-        cv2.polylines(img, [line], False, colour, 2, cv2.LINE_AA)
-        cv2.putText(
-            img, key, (line[-1][0] - 60, line[-1][1] + (18 if key == "spl" else -8)), _FONT, 0.5, colour, 1, cv2.LINE_AA
-        )
-    cv2.putText(img, title, (left, 24), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    for k, line in enumerate(lines):
+        drawn = np.array([xy(p[x_key], p[line.key]) for p in points if line.key in p], np.int32)
+        if len(drawn):
+            cv2.polylines(img, [drawn], False, line.colour, line.thickness, cv2.LINE_AA)
+        lx, ly = left + (k % 3) * (w // 3), 40 + 18 * (k // 3)  # the legend, three to a row
+        cv2.line(img, (lx, ly - 4), (lx + 20, ly - 4), line.colour, line.thickness, cv2.LINE_AA)
+        cv2.putText(img, line.label, (lx + 26, ly), _FONT, 0.42, (40, 40, 40), 1, cv2.LINE_AA)
+    cv2.putText(img, title, (left, 22), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     return img
 
 

@@ -23,7 +23,7 @@ from torch import nn
 
 from ctxnav.learning.evaluate import run_episodes, summarize
 from ctxnav.learning.experiment import AgentInputs, ExperimentConfig, build_scenes, load_inputs, make_sampler, make_vec
-from ctxnav.learning.plots import grid_figure, trajectory_map
+from ctxnav.learning.plots import Line, curve_image, grid_figure, trajectory_map
 from ctxnav.progress import Progress
 from ctxnav.world.scene import Scene
 
@@ -33,6 +33,11 @@ SPLITS = {
     "unseen_scenes_unseen_targets": ("test", "unseen"),
 }
 PAPER_EPISODES = 250  # per (scene, target), paper V-B
+SPLIT_COLOURS = {  # BGR, for the history picture
+    "known_scenes_known_targets": (60, 160, 60),
+    "unseen_scenes_known_targets": (200, 90, 40),
+    "unseen_scenes_unseen_targets": (40, 40, 200),
+}
 
 
 @dataclass(frozen=True)
@@ -160,3 +165,25 @@ def markdown_table(results: dict, method: str = "Ours", mode: str = "done") -> s
             + f" | {100 * spl:.1f} | {100 * success:.1f} |"
         )
     return "\n".join(lines)
+
+
+def history_image(records: list[dict], title: str) -> np.ndarray:
+    """Success (thick) and SPL (thin) with the Done signal of every split over the frames learned,
+    from the evaluator's results.jsonl records ({"frames", "results"}): how far it generalises as
+    training goes on (the paper reports only the end point, Table I)."""
+    points = [
+        {"frames": r["frames"]}
+        | {
+            f"{split}/{measure}": modes["done"]["overall"][measure]
+            for split, modes in r["results"].items()
+            if "done" in modes
+            for measure in ("success", "spl")
+        }
+        for r in records
+    ]
+    lines = tuple(
+        Line(f"{split}/{measure}", f"{split.replace('_', ' ')} {label}", colour, thickness)
+        for split, colour in SPLIT_COLOURS.items()
+        for measure, label, thickness in (("success", "success", 2), ("spl", "SPL", 1))
+    )
+    return curve_image(points, title, lines, x_key="frames", x_unit=(1e6, "million frames"), width=900, height=420)

@@ -151,14 +151,17 @@ class ActorCritic(nn.Module):
         if self.spec.recurrent:
             x = x.view(t, b, -1)
             h, c = state if state is not None else self.initial_state(b)
+            # One LSTM call per stretch of steps in which no episode starts after the first: the
+            # state is reset only at starts, and a few long calls are much faster than one per step.
+            cuts = [] if starts is None else (torch.nonzero(starts[1:].any(dim=1))[:, 0] + 1).tolist()
             outs = []
-            for i in range(t):
+            for lo, hi in zip([0, *cuts], [*cuts, t]):
                 if starts is not None:
-                    keep = (~starts[i]).float().view(1, b, 1)
+                    keep = (~starts[lo]).float().view(1, b, 1)
                     h, c = h * keep, c * keep
-                y, (h, c) = self.lstm(x[i : i + 1], (h, c))
-                outs.append(y[0])
-            x = torch.stack(outs).flatten(0, 1)
+                y, (h, c) = self.lstm(x[lo:hi], (h, c))
+                outs.append(y)
+            x = torch.cat(outs).flatten(0, 1)
             state = (h, c)
         else:
             x = self.fc(x)
