@@ -9,6 +9,7 @@ except under CI, where they must run.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -78,6 +79,7 @@ class Hosts:
             stderr=subprocess.STDOUT,
             env={**self.env, **(env or {})},
             cwd=REPO,
+            start_new_session=True,  # its own process group: close() kills what a script started too
         )
         proc.log_path = log.name  # type: ignore[attr-defined]
         self.procs.append(proc)
@@ -113,9 +115,9 @@ class Hosts:
 
     def close(self) -> None:
         for p in self.procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=20)
+            with contextlib.suppress(ProcessLookupError):  # gone: every process in the group has exited
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=20)
         for ns in self.names.values():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
@@ -272,47 +274,59 @@ def test_client_mode_services_talk_only_through_a_router(hosts):
         assert stop(proc) == 0, Path(proc.log_path).read_text()[-3000:]
 
 
-def test_the_router_forwards_between_client_sessions_on_loopback(tmp_path):
+@pytest.fixture()
+def started():
+    """Processes a test starts; any still running at the end (the test failed) are killed."""
+    procs: list[subprocess.Popen] = []
+    yield procs
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=20)
+
+
+def start(started: list, log: Path, *argv: str) -> subprocess.Popen:
+    proc = subprocess.Popen(argv, stdout=open(log, "w"), stderr=subprocess.STDOUT)  # noqa: SIM115 - closed with it
+    proc.log_path = str(log)  # type: ignore[attr-defined]
+    started.append(proc)
+    return proc
+
+
+def test_the_router_forwards_between_client_sessions_on_loopback(tmp_path, started):
     """`ctxnav router` alone (no namespaces needed): client sessions opened before it is up wait for
     it, then exchange data through it; a client-mode service waiting for it stops on SIGTERM."""
-    port = free_port()
     client = str(REPO / "deploy" / "zenoh" / "client.json5")
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = tmp_path / "actor.log"
-    actor = subprocess.Popen(
-        [str(CTXNAV), "actor", "--zenoh-config", client, "--connect", endpoint, "--metrics-port", "0"],
-        stdout=open(log, "w"),  # noqa: SIM115 - closed with the process
-        stderr=subprocess.STDOUT,
+    actor = start(
+        started, log, str(CTXNAV), "actor", "--zenoh-config", client, "--connect", endpoint, "--metrics-port", "0"
     )
-    actor.log_path = str(log)  # type: ignore[attr-defined]
     wait_for("the actor to wait for its router", lambda: "cannot open the Zenoh session yet" in log.read_text())
     assert stop(actor) == 0
 
     opened: list = []
-    waiting = threading.Event()  # never set: keep trying
+    give_up = threading.Event()  # set at the end: a failed test must not leave the opener retrying
     opener = threading.Thread(
         target=lambda: opened.extend(
-            wire.open_session(connect=[endpoint], config_file=client, stop=waiting) for _ in "ab"
+            wire.open_session(connect=[endpoint], config_file=client, stop=give_up) for _ in "ab"
         )
     )
     opener.start()
-    time.sleep(1.0)  # the sessions are now retrying
-    router = subprocess.Popen(
-        [str(CTXNAV), "router", "--listen", endpoint],
-        stdout=open(tmp_path / "router.log", "w"),  # noqa: SIM115 - closed with the process
-        stderr=subprocess.STDOUT,
-    )
-    router.log_path = str(tmp_path / "router.log")  # type: ignore[attr-defined]
-    opener.join(timeout=30)
-    assert len(opened) == 2, "client sessions did not open once the router was up"
     try:
+        time.sleep(1.0)  # the sessions are now retrying
+        router = start(started, tmp_path / "router.log", str(CTXNAV), "router", "--listen", endpoint)
+        opener.join(timeout=30)
+        assert len(opened) == 2 and None not in opened, "client sessions did not open once the router was up"
         got: list[bytes] = []
         sub = opened[0].declare_subscriber("ctxnav/test/x", lambda s: got.append(s.payload.to_bytes()))
         wait_for("data through the router", lambda: opened[1].put("ctxnav/test/x", b"hi") or got, procs=[router])
         assert got[0] == b"hi"
         sub.undeclare()
     finally:
+        give_up.set()
+        opener.join(timeout=10)
         for session in opened:
-            session.close()
+            if session is not None:
+                session.close()
     assert stop(router) == 0
     assert "listening on" in Path(router.log_path).read_text()
