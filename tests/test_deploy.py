@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 from prometheus_client import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 
@@ -255,3 +256,46 @@ def test_without_access_control_a_certificate_can_forge_weights(tls_dir):
     finally:
         actor.close()
         learner.close()
+
+
+def _in_mode(path: Path, mode: str) -> zenoh.Config:
+    config = wire.session_config(config_file=path)
+    config.insert_json5("mode", f'"{mode}"')
+    return config
+
+
+def test_access_control_on_a_router_between_client_mode_learner_and_actor(tls_dir):
+    """access-control.json5 enforced by a router (mode: "router"): the learner (CN ctxnav-learner)
+    and an actor connect to it in client mode over mTLS; rollouts and the weights broadcast pass,
+    the actor's forged weights do not."""
+    port = free_port()
+    keys = wire.Keys("exp1")
+    router = zenoh.open(_in_mode(_config(tls_dir, "access-control.json5", port), "router"))
+    learner = zenoh.open(_in_mode(_config(tls_dir, "tls-client.json5", port, "learner"), "client"))
+    actor = zenoh.open(_in_mode(_config(tls_dir, "tls-client.json5", port, "actor"), "client"))
+    try:
+        seen: set[str] = set()
+        subs = [
+            learner.declare_subscriber(keys.rollouts_wildcard, lambda s: seen.add("rollouts")),
+            learner.declare_subscriber(
+                keys.weights, lambda s: seen.add("forged") if s.payload.to_bytes() == b"forged" else None
+            ),
+            actor.declare_subscriber(
+                keys.weights, lambda s: seen.add("broadcast") if s.payload.to_bytes() == b"weights" else None
+            ),
+        ]
+        end = time.monotonic() + 15
+        while time.monotonic() < end and not {"rollouts", "broadcast"} <= seen:
+            actor.put(keys.rollouts("a1"), b"rollout")
+            actor.put(keys.weights, b"forged")
+            learner.put(keys.weights, b"weights")
+            time.sleep(0.2)
+        for _ in range(10):  # a little longer for anything forged to arrive
+            actor.put(keys.weights, b"forged")
+            time.sleep(0.2)
+        assert seen == {"rollouts", "broadcast"}
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        for session in (actor, learner, router):
+            session.close()
