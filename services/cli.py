@@ -317,6 +317,9 @@ def _add_evaluator_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=C.episodes_per_pair, help="episodes per scene and target")
     p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
     p.add_argument("--out-dir", default=C.out_dir, help="results.jsonl, table.md, pictures/")
+    p.add_argument(
+        "--validation", action="store_true", help="also evaluate scenes 20-24 and keep the best weights there (best.pt)"
+    )
 
 
 def cmd_evaluator(args: argparse.Namespace) -> int:
@@ -457,6 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actors", type=int, help="actor processes (default: one per CPU beyond the first)")
     p.add_argument("--zenoh-port", type=int, default=7447, help="the learner's loopback endpoint port")
     p.add_argument("--eval-every-frames", type=int, default=500_000, help="learned frames between evaluations")
+    p.add_argument("--validation", action="store_true", help="the evaluator keeps the best weights on scenes 20-24")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes for scene precompute")
     p.add_argument("--max-seconds", type=float, help="stop the cluster after this long")
     _add_experiment_args(p)

@@ -40,6 +40,7 @@ class ClusterConfig:
     actors: int | None = None  # None: one per CPU beyond the first (the learner's)
     zenoh_port: int = 7447
     eval_every_frames: int = 500_000
+    validation: bool = False  # the evaluator also runs the validation scenes and keeps eval/best.pt
     workers: int = os.cpu_count() or 1
     max_seconds: float | None = None
     status_seconds: float = 10.0
@@ -60,12 +61,13 @@ def write_actor_targets(path: Path, ports: list[int]) -> None:
     os.replace(tmp, path)
 
 
-def prepare(experiment: ExperimentConfig, run_dir: Path, workers: int) -> None:
+def prepare(experiment: ExperimentConfig, run_dir: Path, workers: int, validation: bool = False) -> None:
     """Scene caches for every scene the run touches, and a preview of each train scene."""
     train = experiment.scene_ids()
-    test = [(room, i) for room in experiment.room_types for i in experiment.splits.indices("test")]
+    held_out = ("test", "validation") if validation else ("test",)
+    evaluated = [(room, i) for room in experiment.room_types for s in held_out for i in experiment.splits.indices(s)]
     if experiment.world.cache_dir:
-        precompute(train + test, experiment.world, workers=workers)
+        precompute(train + evaluated, experiment.world, workers=workers)
     previews = run_dir / "previews"
     previews.mkdir(parents=True, exist_ok=True)
     for room, index in train:
@@ -78,7 +80,7 @@ def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
     logs = run_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     print(f"preparing {len(experiment.scene_ids())} train scenes and their test scenes", file=sys.stderr)
-    prepare(experiment, run_dir, config.workers)
+    prepare(experiment, run_dir, config.workers, config.validation)
     config_file = run_dir / "experiment.json"
     config_file.write_text(json.dumps(to_dict(experiment), indent=1))
     endpoint = f"tcp/127.0.0.1:{config.zenoh_port}"
@@ -127,6 +129,7 @@ def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
             str(run_dir / "eval"),
             "--every-frames",
             str(config.eval_every_frames),
+            *(["--validation"] if config.validation else []),
         ],
     }
     procs: dict[str, subprocess.Popen] = {}

@@ -9,12 +9,14 @@ import subprocess
 import sys
 import time
 import urllib.request
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import msgpack
 import numpy as np
 import pytest
+import torch
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
@@ -220,6 +222,7 @@ def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluste
             "1",
             "--out-dir",
             str(out),
+            "--validation",
             metrics_port=ep,
         ),
     ]
@@ -236,7 +239,12 @@ def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluste
             "known_scenes_known_targets",
             "unseen_scenes_known_targets",
             "unseen_scenes_unseen_targets",
+            "validation_scenes_known_targets",
         }
+        # --validation: the first evaluation's weights are the best so far, kept for `ctxnav eval`
+        best = torch.load(out / "best.pt", weights_only=True)
+        assert best["validation_spl"] == splits["validation_scenes_known_targets"]["done"]["overall"]["spl"]
+        assert best["version"] == results[0]["version"]
         assert set(splits["unseen_scenes_known_targets"]) == {"done", "no_done"}
         overall = splits["unseen_scenes_known_targets"]["done"]["overall"]
         assert overall["episodes"] > 0 and 0 <= overall["spl"] <= overall["success"] <= 1
@@ -267,6 +275,15 @@ def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluste
         wait_for("the evaluation message", lambda: received, timeout=30, procs=procs)
         message = wire.decode_evaluation(received[0])
         assert message.split in splits and "done" in message.results
+        offline = subprocess.run(
+            [sys.executable, "-m", "ctxnav.services.cli", "eval", "--checkpoint", str(out / "best.pt")]
+            + ["--episodes", "1", "--out-dir", str(cluster.tmp / "eval-best")],
+            capture_output=True,
+            text=True,
+            env=cluster.env,
+            timeout=300,
+        )
+        assert offline.returncode == 0 and "| unseen scenes known targets | Ours |" in offline.stdout, offline.stderr
     finally:
         subscriber.undeclare()
         session.close()
@@ -420,3 +437,21 @@ def test_reports_add_a_history_picture_from_the_second_evaluation_on(tmp_path):
     for split, colour in SPLIT_COLOURS.items():  # each split's curve, not only its legend entry (~60 pixels)
         assert (image == colour).all(axis=2).sum() > 300, split
     assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 2
+
+
+def test_best_weights_keep_the_highest_validation_spl_across_restarts(tmp_path):
+    from ctxnav.learning.experiment import ExperimentConfig
+    from ctxnav.services.evaluator.service import BestWeights
+
+    model = torch.nn.Linear(2, 1)
+    weights = wire.WeightsMessage(version=7, frames=700, model={}, state={})
+    best = BestWeights(tmp_path / "best.pt")
+    assert best.offer(0.2, model, ExperimentConfig(), weights)
+    assert not best.offer(0.1, model, ExperimentConfig(), replace(weights, version=8))
+    assert best.offer(0.3, model, ExperimentConfig(), replace(weights, version=9))
+    saved = torch.load(tmp_path / "best.pt", weights_only=True)
+    assert (saved["version"], saved["validation_spl"]) == (9, 0.3) and set(saved["model"]) == {"weight", "bias"}
+    again = BestWeights(tmp_path / "best.pt")  # an evaluator restart keeps the bar
+    assert again.score == 0.3 and not again.offer(0.25, model, ExperimentConfig(), weights)
+    (tmp_path / "best.pt").write_bytes(b"not a checkpoint")
+    assert BestWeights(tmp_path / "best.pt").score == -1.0  # unreadable: replaced by the next evaluation

@@ -6,7 +6,8 @@ SPL, lost- and done-failure rates and mean episode length, as Prometheus gauges,
 (`results.jsonl`), as a markdown table laid out like the paper's Table I (`table.md`), as a
 picture of success and SPL per split over the frames learned (`history.png`), and as trajectory
 maps and grid heat maps of a few episodes (`pictures/v<version>/`). It also publishes
-each result on the run's evaluation key.
+each result on the run's evaluation key. With `validation` it also runs the validation scenes and
+keeps the weights that score best there as `best.pt`, for `ctxnav eval --checkpoint`.
 """
 
 from __future__ import annotations
@@ -22,9 +23,19 @@ import cv2
 import torch
 
 from ctxnav import wire
+from ctxnav.config import to_dict
+from ctxnav.learning.checkpoint import save_atomically
 from ctxnav.learning.evaluate import Stopped
 from ctxnav.learning.experiment import ExperimentConfig, make_model, with_local_cache
-from ctxnav.learning.suite import PAPER_EPISODES, EvalConfig, EvaluationSuite, history_image, markdown_table
+from ctxnav.learning.suite import (
+    PAPER_EPISODES,
+    PAPER_SPLITS,
+    VALIDATION,
+    EvalConfig,
+    EvaluationSuite,
+    history_image,
+    markdown_table,
+)
 from ctxnav.lifecycle import serve_until_signal
 from ctxnav.metrics import Metrics
 
@@ -47,6 +58,9 @@ class EvaluatorServiceConfig:
     episodes_per_pair: int = 5  # quick; `full` uses the paper's 250
     full: bool = False
     out_dir: str = "runs/default/eval"
+    # Also evaluate the validation scenes (20-24) and keep the weights that score the best SPL there
+    # as <out_dir>/best.pt: the last weights are not the best once training overfits its scenes.
+    validation: bool = False
     max_seconds: float | None = None
     query_timeout: float = 5.0
 
@@ -96,6 +110,43 @@ def write_reports(out: Path, version: int, frames: int, results: dict) -> None:
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines() if line.strip()]
     if len(records) >= 2:  # a curve needs two evaluations
         cv2.imwrite(str(out / "history.png"), history_image(records, f"evaluations up to version {version}"))
+
+
+BEST_FILE = "best.pt"
+
+
+class BestWeights:
+    """The weights with the best validation SPL so far, kept as a checkpoint-like file that
+    `ctxnav eval --checkpoint` reads. The score survives an evaluator restart (it is in the file)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.score = -1.0
+        if path.exists():
+            try:
+                self.score = float(torch.load(path, map_location="cpu", weights_only=True)["validation_spl"])
+            except Exception as e:  # unreadable: the next evaluation replaces it
+                log.error("ignoring %s: %s: %s", path, type(e).__name__, e)
+
+    def offer(
+        self, score: float, model: torch.nn.Module, experiment: ExperimentConfig, weights: wire.WeightsMessage
+    ) -> bool:
+        """Keep `model` if `score` beats the best so far; True if it did."""
+        if score <= self.score:
+            return False
+        state = {
+            "model": model.state_dict(),
+            "config": to_dict(experiment),
+            "version": weights.version,
+            "frames": weights.frames,
+            "validation_spl": score,
+        }
+        save_atomically(state, self.path)
+        self.score = score
+        log.info(
+            "version %d is the best on the validation scenes so far (SPL %.3f): %s", weights.version, score, self.path
+        )
+        return True
 
 
 class EvaluatorService:
@@ -148,8 +199,10 @@ class EvaluatorService:
         cfg = self.config
         torch.set_num_threads(1)
         episodes = PAPER_EPISODES if cfg.full else cfg.episodes_per_pair
-        suite = EvaluationSuite(experiment, EvalConfig(episodes_per_pair=episodes, seed=experiment.seed))
+        splits = (*PAPER_SPLITS, VALIDATION) if cfg.validation else PAPER_SPLITS
+        suite = EvaluationSuite(experiment, EvalConfig(episodes_per_pair=episodes, seed=experiment.seed, splits=splits))
         model = make_model(experiment)
+        best = BestWeights(Path(cfg.out_dir) / BEST_FILE) if cfg.validation else None
         start, last_frames = time.monotonic(), None
         while not self.stopping.is_set():
             if cfg.max_seconds is not None and time.monotonic() - start >= cfg.max_seconds:
@@ -178,6 +231,8 @@ class EvaluatorService:
             write_reports(Path(cfg.out_dir), message.version, message.frames, results)
             for split, modes in results.items():
                 publisher.put(wire.encode_evaluation(message.version, message.frames, split, modes))
+            if best is not None:
+                best.offer(results[VALIDATION]["done"]["overall"]["spl"], model, experiment, message)
             done = results.get("unseen_scenes_known_targets", {}).get("done", {}).get("overall", {})
             log.info(
                 "evaluated version %d (%d frames) in %.0f s: unseen scenes, known targets: success %.1f%%, SPL %.3f",

@@ -26,12 +26,11 @@ def checkpoint_path(directory: Path, version: int) -> Path:
     return Path(directory) / f"checkpoint-{version:010d}.pt"
 
 
-def save_checkpoint(directory: str | Path, state: dict, keep: int = 3) -> Path:
-    """Write `state` (with at least the REQUIRED keys) atomically; keep the newest `keep` files."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    path = checkpoint_path(directory, int(state["version"]))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=path.name, suffix=".tmp")
+def save_atomically(state: dict, path: Path) -> Path:
+    """torch.save to a temporary file beside `path`, fsync, rename: a reader (or a restart after a
+    kill) sees the old file or the complete new one, never half of one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(state, f)
@@ -41,6 +40,13 @@ def save_checkpoint(directory: str | Path, state: dict, keep: int = 3) -> Path:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return path
+
+
+def save_checkpoint(directory: str | Path, state: dict, keep: int = 3) -> Path:
+    """Write `state` (with at least the REQUIRED keys) atomically; keep the newest `keep` files."""
+    directory = Path(directory)
+    path = save_atomically(state, checkpoint_path(directory, int(state["version"])))
     for old in sorted(directory.glob(PATTERN))[:-keep]:
         old.unlink(missing_ok=True)
     return path

@@ -2,7 +2,9 @@
 
 - known scenes & known targets: the train scenes, the known targets;
 - unseen scenes & known targets: the test scenes (25-29 by default), the known targets;
-- unseen scenes & unseen targets: the test scenes, the unseen targets.
+- unseen scenes & unseen targets: the test scenes, the unseen targets;
+- (ours, optional) validation scenes & known targets: scenes 20-24, for choosing among weights
+  without looking at the test scenes.
 
 Each split runs a fixed, seeded episode list (`episodes_per_pair` per scene and target: a quick
 size during training, the paper's 250 in full mode) with the paper's 300-step limit, once with
@@ -27,16 +29,20 @@ from ctxnav.learning.plots import Line, curve_image, grid_figure, trajectory_map
 from ctxnav.progress import Progress
 from ctxnav.world.scene import Scene
 
-SPLITS = {
+SPLITS = {  # name: (scene split, targets)
     "known_scenes_known_targets": ("train", "known"),
     "unseen_scenes_known_targets": ("test", "known"),
     "unseen_scenes_unseen_targets": ("test", "unseen"),
+    "validation_scenes_known_targets": ("validation", "known"),  # ours: for choosing weights, not reporting
 }
+PAPER_SPLITS = tuple(SPLITS)[:3]  # Table I
+VALIDATION = "validation_scenes_known_targets"
 PAPER_EPISODES = 250  # per (scene, target), paper V-B
 SPLIT_COLOURS = {  # BGR, for the history picture
     "known_scenes_known_targets": (60, 160, 60),
     "unseen_scenes_known_targets": (200, 90, 40),
     "unseen_scenes_unseen_targets": (40, 40, 200),
+    VALIDATION: (40, 160, 220),
 }
 
 
@@ -45,7 +51,7 @@ class EvalConfig:
     episodes_per_pair: int = 5  # quick evaluation during training; --full uses the paper's 250
     max_steps: int = 300  # paper V-B
     done_modes: tuple[bool, ...] = (True, False)  # with the Done signal (Table I) and without (Table II)
-    splits: tuple[str, ...] = tuple(SPLITS)
+    splits: tuple[str, ...] = PAPER_SPLITS  # add VALIDATION to pick the best weights by unseen scenes
     seed: int = 0  # fixes the episode list and the policy's action sampling
     num_envs: int = 16
     pictures: int = 2  # episodes drawn per split and mode
@@ -72,7 +78,7 @@ class EvaluationSuite:
             ids = (
                 exp.scene_ids()
                 if which == "train"
-                else [(room, i) for room in exp.room_types for i in exp.splits.indices("test")]
+                else [(room, i) for room in exp.room_types for i in exp.splits.indices(which)]
             )
             scenes = build_scenes(exp, ids)
             self._scenes[which] = (scenes, load_inputs(exp, scenes))
@@ -181,9 +187,11 @@ def history_image(records: list[dict], title: str) -> np.ndarray:
         }
         for r in records
     ]
+    evaluated = {split for r in records for split in r["results"]}
     lines = tuple(
         Line(f"{split}/{measure}", f"{split.replace('_', ' ')} {label}", colour, thickness)
         for split, colour in SPLIT_COLOURS.items()
+        if split in evaluated
         for measure, label, thickness in (("success", "success", 2), ("spl", "SPL", 1))
     )
     return curve_image(points, title, lines, x_key="frames", x_unit=(1e6, "million frames"), width=900, height=420)
