@@ -50,10 +50,12 @@ def curve_image(
     for v in np.linspace(0, 1, 6):
         cv2.line(img, xy(0, v), xy(x_max, v), (225, 225, 225), 1)
         cv2.putText(img, f"{v:.1f}", (10, xy(0, v)[1] + 4), _FONT, 0.4, (90, 90, 90), 1, cv2.LINE_AA)
-    ticks = max(1, int(x_max // divisor) // 10)
-    for m in range(0, int(x_max // divisor) + 1, ticks):
+    span = x_max / divisor
+    # at most 10 ticks, at 1, 2 or 5 times a power of ten of the unit
+    step = min(m * 10.0**e for e in range(-1, 9) for m in (1, 2, 5) if span / (m * 10.0**e) <= 10)
+    for m in np.arange(0, span + 1e-9, step):
         x = xy(m * divisor, 0)[0]
-        cv2.putText(img, f"{m}", (x - 4, height - bottom + 18), _FONT, 0.4, (90, 90, 90), 1, cv2.LINE_AA)
+        cv2.putText(img, f"{m:g}", (x - 4, height - bottom + 18), _FONT, 0.4, (90, 90, 90), 1, cv2.LINE_AA)
     cv2.putText(img, unit, (width // 2 - 4 * len(unit), height - 12), _FONT, 0.45, (60, 60, 60), 1, cv2.LINE_AA)
     cv2.rectangle(img, (left, top), (left + w, top + h), (120, 120, 120), 1)
     for k, line in enumerate(lines):
