@@ -28,3 +28,24 @@ def wait_for(what: str, condition, timeout: float = 90.0, procs=()) -> None:
                 )
         time.sleep(0.5)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+def wait_for_training(metric, learner, actors: list, procs, version: int = 5, actor_version: int = 1) -> None:
+    """Every actor alive at the learner, the learner's weights version at `version` or more, and each
+    actor acting on broadcast weights of `actor_version` or more. `metric(where, name, **labels)`
+    reads one sample from the /metrics at `where` (the learner or an actor: a port, a host's URL)."""
+    wait_for(
+        f"{len(actors)} actor(s) alive at the learner",
+        lambda: metric(learner, "ctxnav_actors_alive") == len(actors),
+        procs=procs,
+    )
+    wait_for(
+        f"the learner's weights version to reach {version}",
+        lambda: metric(learner, "ctxnav_weights_version", service="learner") >= version,
+        procs=procs,
+    )
+    wait_for(
+        f"every actor on broadcast weights of version {actor_version} or more",
+        lambda: min(metric(actor, "ctxnav_weights_version", service="actor") for actor in actors) >= actor_version,
+        procs=procs,
+    )

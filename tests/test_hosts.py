@@ -23,7 +23,7 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
-from tests.helpers import free_port, wait_for
+from tests.helpers import free_port, wait_for, wait_for_training
 from tests.test_services import EXPERIMENT
 
 REPO = Path(__file__).parent.parent
@@ -98,8 +98,9 @@ class Hosts:
             for s in family.samples
         }
 
-    def metric(self, host: str, url: str, name: str, **labels: str) -> float:
-        return self.metrics(host, url).get((name, tuple(sorted(labels.items()))), float("nan"))
+    def metric(self, where: tuple[str, str], name: str, **labels: str) -> float:
+        """One sample from the /metrics URL of `where` = (host scraped from, URL); NaN if absent."""
+        return self.metrics(*where).get((name, tuple(sorted(labels.items()))), float("nan"))
 
     def reaches(self, host: str, address: str, port: int) -> bool:
         """Whether a TCP connection from `host` to address:port is accepted."""
@@ -146,29 +147,6 @@ def stop(proc: subprocess.Popen, timeout: float = 30.0) -> int:
         raise AssertionError("no exit after SIGTERM; log:\n" + Path(proc.log_path).read_text()[-3000:]) from None
 
 
-def wait_for_training(
-    hosts: Hosts, learner: tuple[str, str], actors: list[tuple[str, str]], procs: list[subprocess.Popen]
-) -> None:
-    """Every actor alive at the learner, the learner's version advancing on their rollouts, and each
-    actor acting on broadcast weights; each /metrics scraped from the (host, URL) given."""
-    wait_for(
-        f"{len(actors)} actor(s) alive at the learner",
-        lambda: hosts.metric(*learner, "ctxnav_actors_alive") == len(actors),
-        procs=procs,
-    )
-    wait_for(
-        "the learner to train on the actors' rollouts",
-        lambda: hosts.metric(*learner, "ctxnav_weights_version", service="learner") >= 5,
-        procs=procs,
-    )
-    for actor in actors:
-        wait_for(
-            f"the actor at {actor} to act on broadcast weights",
-            lambda actor=actor: hosts.metric(*actor, "ctxnav_weights_version", service="actor") >= 1,
-            procs=procs,
-        )
-
-
 def test_actors_on_another_host_join_the_learners_endpoint(hosts):
     """docs/deploy.md, "Several hosts": the learner listens on its address, remote-actors.sh starts
     actors on host B, and each side's /metrics is scraped from the other host."""
@@ -202,17 +180,13 @@ def test_actors_on_another_host_join_the_learners_endpoint(hosts):
         env={"SKIP_SETUP": "1", "CTXNAV": str(CTXNAV), "METRICS_ADDRESS": "198.18.0.2"},
     )
     procs = [learner, actors]
-    wait_for_training(
-        hosts,
-        ("b", learner_metrics),
-        [("a", actor_metrics.format(port)) for port in (9110, 9111)],
-        procs,
-    )
-    assert hosts.metric("b", learner_metrics, "ctxnav_rollouts_received_total") > 0
+    actor_urls = [("a", actor_metrics.format(port)) for port in (9110, 9111)]
+    wait_for_training(hosts.metric, ("b", learner_metrics), actor_urls, procs)
+    assert hosts.metric(("b", learner_metrics), "ctxnav_rollouts_received_total") > 0
     assert stop(actors) == 0, Path(actors.log_path).read_text()[-3000:]
     wait_for(
         "the actors' liveliness to go",
-        lambda: hosts.metric("b", learner_metrics, "ctxnav_actors_alive") == 0,
+        lambda: hosts.metric(("b", learner_metrics), "ctxnav_actors_alive") == 0,
         procs=[learner],
     )
     assert stop(learner) == 0
@@ -269,7 +243,7 @@ def test_client_mode_services_talk_only_through_a_router(hosts):
     learner_metrics, actor_metrics = "http://127.0.0.1:9100/metrics", "http://127.0.0.1:9110/metrics"
     wait_for("the router to listen", lambda: hosts.reaches("actor", "198.18.2.1", 7447), procs=procs)
     assert not hosts.routes("actor", "198.18.1.2") and not hosts.routes("learner", "198.18.2.2")
-    wait_for_training(hosts, ("learner", learner_metrics), [("actor", actor_metrics)], procs)
+    wait_for_training(hosts.metric, ("learner", learner_metrics), [("actor", actor_metrics)], procs)
     for proc in (actor, learner, router):
         assert stop(proc) == 0, Path(proc.log_path).read_text()[-3000:]
 

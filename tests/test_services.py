@@ -20,7 +20,7 @@ import torch
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
-from tests.helpers import free_port, wait_for
+from tests.helpers import free_port, wait_for, wait_for_training
 
 EXPERIMENT = [
     "--rooms",
@@ -115,22 +115,7 @@ def test_learner_and_two_actors_train_and_recover_from_faults(cluster):
     learner = cluster.learner(lp)
     actors = [cluster.actor(a1, "actor-1"), cluster.actor(a2, "actor-2")]
     procs = [learner, *actors]
-    wait_for("two actors alive", lambda: metric(lp, "ctxnav_actors_alive") == 2, procs=procs)
-    wait_for(
-        "the version to advance", lambda: metric(lp, "ctxnav_weights_version", service="learner") >= 20, procs=procs
-    )
-    # actors pick up new weights from the broadcast
-    wait_for(
-        "actors on new weights",
-        lambda: (
-            min(
-                metric(a1, "ctxnav_weights_version", service="actor"),
-                metric(a2, "ctxnav_weights_version", service="actor"),
-            )
-            >= 4
-        ),
-        procs=procs,
-    )
+    wait_for_training(metric, lp, [a1, a2], procs, version=20, actor_version=4)  # actors on broadcast weights
     assert metric(a1, "ctxnav_env_frames_total", service="actor") > 0
     assert metric(lp, "ctxnav_rollouts_received_total") > 0
 
@@ -257,20 +242,7 @@ def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluste
         for port in (lp, ap, ap2, ep):  # every service's /metrics parses
             assert any(name.startswith("ctxnav_") for name, _ in scrape(port))
         # versions advance and both actors act on broadcast weights while the evaluator follows
-        wait_for(
-            "the version to advance", lambda: metric(lp, "ctxnav_weights_version", service="learner") >= 10, procs=procs
-        )
-        wait_for(
-            "actors on new weights",
-            lambda: (
-                min(
-                    metric(ap, "ctxnav_weights_version", service="actor"),
-                    metric(ap2, "ctxnav_weights_version", service="actor"),
-                )
-                >= 1
-            ),
-            procs=procs,
-        )
+        wait_for_training(metric, lp, [ap, ap2], procs, version=10, actor_version=1)
         assert metric(ep, "ctxnav_weights_version", service="evaluator") >= 0
         wait_for("the evaluation message", lambda: received, timeout=30, procs=procs)
         message = wire.decode_evaluation(received[0])
