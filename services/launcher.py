@@ -65,7 +65,7 @@ def prepare(experiment: ExperimentConfig, run_dir: Path, workers: int, validatio
     """Scene caches for every scene the run touches, and a preview of each train scene."""
     train = experiment.scene_ids()
     held_out = ("test", "validation") if validation else ("test",)
-    evaluated = [(room, i) for room in experiment.room_types for s in held_out for i in experiment.splits.indices(s)]
+    evaluated = [scene for split in held_out for scene in experiment.scene_ids(split)]
     if experiment.world.cache_dir:
         precompute(train + evaluated, experiment.world, workers=workers)
     previews = run_dir / "previews"

@@ -50,8 +50,11 @@ class ExperimentConfig:
         if self.num_envs < 1:
             raise ValueError(f"experiment.num_envs must be >= 1, got {self.num_envs}")
 
-    def scene_ids(self) -> list[tuple[str, int]]:
-        indices = self.scene_indices if self.scene_indices is not None else tuple(self.splits.indices("train"))
+    def scene_ids(self, split: str = "train") -> list[tuple[str, int]]:
+        """(room, index) of every scene of `split` in the run's room types; the train scenes are
+        `scene_indices` when given (an explicit list overrides the split's)."""
+        explicit = split == "train" and self.scene_indices is not None
+        indices = self.scene_indices if explicit else tuple(self.splits.indices(split))
         return [(room, i) for room in self.room_types for i in indices]
 
     def target_lists(self) -> str | dict[str, tuple[str, ...]]:

@@ -75,12 +75,7 @@ class EvaluationSuite:
     def _scene_set(self, which: str) -> tuple[list[Scene], AgentInputs]:
         if which not in self._scenes:
             exp = self.experiment
-            ids = (
-                exp.scene_ids()
-                if which == "train"
-                else [(room, i) for room in exp.room_types for i in exp.splits.indices(which)]
-            )
-            scenes = build_scenes(exp, ids)
+            scenes = build_scenes(exp, exp.scene_ids(which))
             self._scenes[which] = (scenes, load_inputs(exp, scenes))
         return self._scenes[which]
 
