@@ -7,48 +7,15 @@ import json
 import logging
 import os
 import sys
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 
-from ctxnav.world.cache import default_cache_dir
+from ctxnav.config import merge
+from ctxnav.services.flags import Flag, add_config_flags, add_path_flags, config_from_flags, path_overrides
+from ctxnav.world.cache import resolve_cache_dir
 from ctxnav.world.classes import CLASSES, ROOM_TYPES
-from ctxnav.world.navigation import NavigationConfig
-from ctxnav.world.render import RenderConfig
 from ctxnav.world.rooms import Splits
 from ctxnav.world.scene import WorldConfig
-
-
-def _add_world_args(p: argparse.ArgumentParser, defaults: bool = True) -> None:
-    """defaults=False (the experiment flags): unset flags stay None, so a --config file's values hold."""
-    width, height, step, cache = (
-        (RenderConfig.width, RenderConfig.height, NavigationConfig.grid_step, str(default_cache_dir()))
-        if defaults
-        else (None, None, None, None)
-    )
-    g = p.add_argument_group("world")
-    g.add_argument("--width", type=int, default=width, help="render width in pixels (default 400)")
-    g.add_argument("--height", type=int, default=height, help="render height in pixels (default 300)")
-    g.add_argument(
-        "--grid-step",
-        type=float,
-        default=step,
-        help="metres between positions (default 0.5; 0.25 and 0.1 also work)",
-    )
-    g.add_argument(
-        "--cache-dir",
-        default=cache,
-        help="scene cache folder (default $CTXNAV_CACHE or ~/.cache/ctxnav); 'none' disables it",
-    )
-
-
-def _world_config(args: argparse.Namespace, cache_rgb: bool = False) -> WorldConfig:
-    cache_dir = None if args.cache_dir.lower() == "none" else args.cache_dir
-    return WorldConfig(
-        render=RenderConfig(width=args.width, height=args.height),
-        navigation=NavigationConfig(grid_step=args.grid_step),
-        cache_dir=cache_dir,
-        cache_rgb=cache_rgb,
-    )
 
 
 def _scene_index(text: str) -> int:
@@ -68,6 +35,63 @@ def _index_range(text: str) -> list[int]:
     return out
 
 
+def _targets(text: str) -> str | list[str]:
+    """ "known", "unseen", or class names separated by commas."""
+    return text if text in ("known", "unseen") else [t for t in text.split(",") if t]
+
+
+# The world's flags (`scene`, `precompute`, and inside the experiment's). --cache-dir means more than
+# the field: unset is this host's default folder, and "none" turns the disk cache off.
+WORLD_FLAGS = (
+    Flag("--width", "render.width"),
+    Flag("--height", "render.height"),
+    Flag("--grid-step", "navigation.grid_step"),
+    Flag("--cache-dir", "cache_dir", help="scene cache folder ($CTXNAV_CACHE or ~/.cache/ctxnav); 'none' disables it"),
+)
+# What to train on and with what (the ExperimentConfig's fields that are worth a flag).
+EXPERIMENT_FLAGS = (
+    Flag("--model", "model.name"),
+    Flag("--rooms", "room_types", parse=str, nargs="+", choices=ROOM_TYPES),
+    Flag(
+        "--indices",
+        "scene_indices",
+        parse=_index_range,
+        help="train scene indices, e.g. 0-1 or 0,3 (unset: the split's)",
+    ),
+    Flag("--train-scenes", "splits.train_scenes"),
+    Flag(
+        "--targets",
+        "targets",
+        parse=_targets,
+        help="known, unseen (the paper's lists), or class names, e.g. Toaster,Microwave",
+    ),
+    Flag("--frames", "learner.total_frames"),
+    Flag("--num-envs", "num_envs"),
+    Flag("--max-steps", "task.max_steps", help="training episode step limit (the public code's)"),
+    Flag("--embedding", "embedding.name", choices=("spatial", "semantic", "vectors")),
+    Flag("--vectors", "embedding.vectors_path"),
+    Flag("--gamma", "learner.gamma"),
+    Flag("--lr", "learner.learning_rate"),
+    Flag("--rmsprop-eps", "learner.rmsprop_eps"),
+    Flag("--entropy", "learner.entropy_coef"),
+    Flag("--reward-clip", "learner.reward_clip"),
+    Flag("--seed", "seed"),
+    *(flag.under("world") for flag in WORLD_FLAGS),
+)
+
+SPLITS_FLAGS = (Flag("--train-scenes", "train_scenes"),)
+EVAL_FLAGS = (Flag("--episodes", "episodes_per_pair"), Flag("--seed", "seed"))
+
+
+def _add_world_args(p: argparse.ArgumentParser) -> None:
+    add_path_flags(p.add_argument_group("world"), WorldConfig, WORLD_FLAGS)
+
+
+def _world_config(args: argparse.Namespace, cache_rgb: bool = False) -> WorldConfig:
+    world = merge(WorldConfig(cache_rgb=cache_rgb), path_overrides(args, WORLD_FLAGS[:-1]))
+    return merge(world, {"cache_dir": resolve_cache_dir(args.cache_dir)})
+
+
 def cmd_classes(args: argparse.Namespace) -> int:
     if args.json:
         print(
@@ -81,17 +105,14 @@ def cmd_classes(args: argparse.Namespace) -> int:
 
 
 def cmd_scene(args: argparse.Namespace) -> int:
-    import cv2
-
+    from ctxnav.storage import write_image
     from ctxnav.world.describe import scene_summary
     from ctxnav.world.preview import scene_preview
     from ctxnav.world.scene import Scene
 
     scene = Scene(args.room, args.index, _world_config(args))
     if args.image:
-        Path(args.image).parent.mkdir(parents=True, exist_ok=True)
-        if not cv2.imwrite(args.image, scene_preview(scene)):
-            raise SystemExit(f"could not write image {args.image!r} (use a .png or .jpg name)")
+        write_image(args.image, scene_preview(scene))
         print(f"wrote {args.image}", file=sys.stderr)
     if args.json or not args.image:
         from ctxnav.progress import Progress
@@ -117,7 +138,7 @@ def cmd_precompute(args: argparse.Namespace) -> int:
     config = _world_config(args, cache_rgb=args.rgb)
     if config.cache_dir is None:
         raise SystemExit("precompute needs a cache folder: --cache-dir must not be 'none'")
-    scenes = _scene_list(args.rooms, args.split, args.indices, Splits(train_scenes=args.train_scenes))
+    scenes = _scene_list(args.rooms, args.split, args.indices, merge(Splits(), path_overrides(args, SPLITS_FLAGS)))
     reports = precompute(scenes, config, workers=args.workers)
     fresh = sum(r.rendered for r in reports)
     print(f"{len(reports)} scenes in {config.cache_dir}: {fresh} rendered, {len(reports) - fresh} already cached")
@@ -125,91 +146,45 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from ctxnav.benchmarks import learning, throughput, world
+    from ctxnav.benchmarks import learning, world
+    from ctxnav.services import throughput
+    from ctxnav.storage import write_json
 
     suite = {"world": world, "learning": learning, "throughput": throughput}[args.suite]
     result = suite.run(quick=args.quick)
     print(suite.table(result))
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        write_json(args.json, result)
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 
 
 def _add_experiment_args(p: argparse.ArgumentParser) -> None:
     """What to train on and with what; each flag overrides --config, which overrides the defaults."""
+    from ctxnav.experiment import ExperimentConfig
+
     g = p.add_argument_group("experiment (defaults: ExperimentConfig and its parts)")
     g.add_argument("--config", help="an ExperimentConfig as .json or .toml (flags override it)")
-    g.add_argument("--model", help="random, baseline, ours, ours_grid (default), ours_no_context or ours_lstm")
-    g.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, help="room types (default: all four)")
-    g.add_argument("--indices", help="scene indices, e.g. 0-1 (default: the train split)")
-    g.add_argument("--train-scenes", type=int, help="train scenes per room type (default 10)")
-    g.add_argument("--targets", help="known (default), unseen, or class names, e.g. Toaster,Microwave")
-    g.add_argument("--frames", type=int, help="frame budget; the learning rate decays to 0 over it (default 25M)")
-    g.add_argument("--num-envs", type=int, help="episode slots stepped together per actor (default 16)")
-    g.add_argument("--max-steps", type=int, help="training episode step limit (default 200, as the public code)")
-    g.add_argument("--embedding", choices=["spatial", "semantic", "vectors"], help="default spatial")
-    g.add_argument("--vectors", help="a word2vec or GloVe file, for --embedding vectors")
-    g.add_argument("--gamma", type=float, help="discount (default 0.99; public code 0.7)")
-    g.add_argument("--lr", type=float, help="RMSProp learning rate (default 7e-4)")
-    g.add_argument("--rmsprop-eps", type=float, help="RMSProp epsilon (default 1e-5; public code 0.1)")
-    g.add_argument("--entropy", type=float, help="entropy bonus coefficient (default 0.01)")
-    g.add_argument("--reward-clip", type=float, help="clip rewards to [-c, c] in the update (default off)")
-    g.add_argument("--seed", type=int, help="default 0")
-    _add_world_args(p, defaults=False)
+    add_path_flags(g, ExperimentConfig, EXPERIMENT_FLAGS)
 
 
 def _experiment(args: argparse.Namespace):
     """The ExperimentConfig: defaults, then --config, then the flags given."""
-    from ctxnav.config import load_config_file, merge
-    from ctxnav.learning.experiment import ExperimentConfig
+    from ctxnav.config import load_config_file
+    from ctxnav.experiment import ExperimentConfig
 
     base = load_config_file(ExperimentConfig, args.config) if args.config else ExperimentConfig()
-    overrides: dict = {}
-
-    def put(path: str, value) -> None:
-        if value is not None:
-            node = overrides
-            *parents, leaf = path.split(".")
-            for name in parents:
-                node = node.setdefault(name, {})
-            node[leaf] = value
-
-    targets = args.targets
-    if targets is not None and targets not in ("known", "unseen"):
-        targets = [t for t in targets.split(",") if t]
-    for path, value in (
-        ("room_types", args.rooms),
-        ("scene_indices", _index_range(args.indices) if args.indices else None),
-        ("targets", targets),
-        ("splits.train_scenes", args.train_scenes),
-        ("task.max_steps", args.max_steps),
-        ("model.name", args.model),
-        ("learner.total_frames", args.frames),
-        ("learner.gamma", args.gamma),
-        ("learner.learning_rate", args.lr),
-        ("learner.rmsprop_eps", args.rmsprop_eps),
-        ("learner.entropy_coef", args.entropy),
-        ("learner.reward_clip", args.reward_clip),
-        ("embedding.name", args.embedding),
-        ("embedding.vectors_path", args.vectors),
-        ("num_envs", args.num_envs),
-        ("seed", args.seed),
-        ("world.render.width", args.width),
-        ("world.render.height", args.height),
-        ("world.navigation.grid_step", args.grid_step),
-    ):
-        put(path, value)
-    cache = args.cache_dir if args.cache_dir is not None else (base.world.cache_dir or str(default_cache_dir()))
-    put("world.cache_dir", None if cache.lower() == "none" else cache)
+    overrides = path_overrides(args, EXPERIMENT_FLAGS)
+    # A cache folder from --cache-dir, else the file's, else this host's default; "none": no disk cache.
+    cache = resolve_cache_dir(args.cache_dir if args.cache_dir is not None else base.world.cache_dir)
+    overrides.setdefault("world", {})["cache_dir"] = cache
     return merge(base, overrides)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from ctxnav.learning.local import train_local
+    from ctxnav.learning.measures import summary_text
+    from ctxnav.training import train_local
 
-    if not args.local:
-        raise SystemExit("only --local training exists so far (the distributed services are issue 4)")
     config = _experiment(args)
     result = train_local(
         config,
@@ -224,147 +199,66 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     if result.final:
         o = result.final["overall"]
-        print(
-            f"final evaluation ({o['episodes']} episodes, 300-step limit): success {100 * o['success']:.1f}%,"
-            f" SPL {o['spl']:.3f}, lost {100 * o['lost_failure']:.1f}%, done failures {100 * o['done_failure']:.1f}%"
-        )
+        print(f"final evaluation ({o['episodes']} episodes, 300-step limit): {summary_text(o)}")
+    if result.checkpoint:
+        print(f"weights in {result.checkpoint} (evaluate them: ctxnav eval --checkpoint {result.checkpoint})")
     return 0
 
 
-def _add_learner_args(p: argparse.ArgumentParser) -> None:
-    from ctxnav.services.learner.service import LearnerServiceConfig as C
-
-    g = p.add_argument_group("learner service")
-    g.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
-    g.add_argument(
-        "--listen",
-        nargs="+",
-        help=f"Zenoh endpoints to listen on (default {C.listen[0]}, or the --zenoh-config file's)",
-    )
-    g.add_argument("--connect", nargs="*", default=list(C.connect), help="Zenoh endpoints to connect to")
-    g.add_argument("--zenoh-config", help="a Zenoh json5 config (TLS, access control; see deploy/zenoh/)")
-    g.add_argument("--metrics-address", default=C.metrics_address)
-    g.add_argument("--metrics-port", type=int, default=C.metrics_port, help="0: any free port")
-    g.add_argument("--checkpoint-dir", default=C.checkpoint_dir)
-    g.add_argument("--checkpoint-seconds", type=float, default=C.checkpoint_seconds)
-    g.add_argument("--keep-checkpoints", type=int, default=C.keep_checkpoints)
-    g.add_argument("--broadcast-every", type=int, default=C.broadcast_every, help="updates between broadcasts")
-    g.add_argument("--max-seconds", type=float, help="stop after this long")
-
-
-def _config_from_flags(cls, args: argparse.Namespace, **values):
-    """A config dataclass (a service's, the cluster's) from the flags named like its fields;
-    `values` (endpoints, renamed flags) override. Fields without a flag keep their defaults."""
-    flags = {f.name: getattr(args, f.name) for f in fields(cls) if hasattr(args, f.name)}
-    return cls(**{**flags, **values})
-
-
-def _endpoints(given: list[str] | None, zenoh_config: str | None, default: tuple[str, ...]) -> tuple[str, ...]:
-    """Endpoints from the flag; else the Zenoh config file's (none here); else the default."""
-    return tuple(given) if given else (() if zenoh_config else default)
-
-
 def cmd_learner(args: argparse.Namespace) -> int:
-    from ctxnav.services.learner.service import LearnerServiceConfig, serve
+    from ctxnav.services.learner.service import LearnerService, LearnerServiceConfig
 
-    config = _config_from_flags(
-        LearnerServiceConfig,
-        args,
-        listen=_endpoints(args.listen, args.zenoh_config, LearnerServiceConfig.listen),
-        connect=tuple(args.connect),
-    )
-    return serve(_experiment(args), config)
-
-
-def _add_peer_args(p: argparse.ArgumentParser, C) -> None:  # noqa: N803 - the service's config class
-    """The flags actors and the evaluator share: which run, how to reach it, where to cache, metrics."""
-    p.add_argument("--run", default=C.run, help="run name: key expressions live under ctxnav/<run>/")
-    p.add_argument(
-        "--connect",
-        nargs="+",
-        help=f"the learner's (or a router's) endpoints (default {C.connect[0]}, or the --zenoh-config file's)",
-    )
-    p.add_argument("--zenoh-config", help="a Zenoh json5 config (TLS, access control; see deploy/zenoh/)")
-    p.add_argument("--cache-dir", help="scene caches on this host (default $CTXNAV_CACHE or ~/.cache/ctxnav)")
-    p.add_argument("--metrics-address", default=C.metrics_address, help="default 127.0.0.1")
-    p.add_argument(
-        "--metrics-port", type=int, default=C.metrics_port, help=f"default {C.metrics_port} (0: any free port)"
-    )
-    p.add_argument("--max-seconds", type=float, help="stop after this long")
-
-
-def _add_actor_args(p: argparse.ArgumentParser) -> None:
-    from ctxnav.services.actor.service import ActorServiceConfig as C
-
-    _add_peer_args(p, C)
-    p.add_argument("--actor-id", default=C.actor_id, help="default <host>-<pid>")
-    p.add_argument("--num-envs", type=int, help="episode slots (default: the run config's)")
-    p.add_argument("--seed", type=int, help="default: derived from the actor id")
+    return LearnerService(_experiment(args), config_from_flags(LearnerServiceConfig, args)).serve()
 
 
 def cmd_actor(args: argparse.Namespace) -> int:
-    from ctxnav.services.actor.service import ActorServiceConfig, serve
+    from ctxnav.services.actor.service import ActorService, ActorServiceConfig
 
-    connect = _endpoints(args.connect, args.zenoh_config, ActorServiceConfig.connect)
-    return serve(_config_from_flags(ActorServiceConfig, args, connect=connect))
-
-
-def _add_evaluator_args(p: argparse.ArgumentParser) -> None:
-    from ctxnav.services.evaluator.service import EvaluatorServiceConfig as C
-
-    _add_peer_args(p, C)
-    p.add_argument("--every-frames", type=int, default=C.every_frames, help="learned frames between evaluations")
-    p.add_argument("--episodes", type=int, default=C.episodes_per_pair, help="episodes per scene and target")
-    p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
-    p.add_argument("--out-dir", default=C.out_dir, help="results.jsonl, table.md, pictures/")
-    p.add_argument(
-        "--validation", action="store_true", help="also evaluate scenes 20-24 and keep the best weights there (best.pt)"
-    )
+    return ActorService(config_from_flags(ActorServiceConfig, args)).serve()
 
 
 def cmd_evaluator(args: argparse.Namespace) -> int:
-    from ctxnav.services.evaluator.service import EvaluatorServiceConfig, serve
+    from ctxnav.services.evaluator.service import EvaluatorService, EvaluatorServiceConfig
 
-    connect = _endpoints(args.connect, args.zenoh_config, EvaluatorServiceConfig.connect)
-    return serve(_config_from_flags(EvaluatorServiceConfig, args, connect=connect, episodes_per_pair=args.episodes))
+    return EvaluatorService(config_from_flags(EvaluatorServiceConfig, args)).serve()
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from ctxnav.lifecycle import serve_until_signal
-    from ctxnav.services.router import DEFAULT_LISTEN, Router
+    from ctxnav.services.router import Router, RouterConfig
 
-    listen = _endpoints(args.listen, args.zenoh_config, DEFAULT_LISTEN)
-    return serve_until_signal(Router(listen, args.connect, args.zenoh_config))
+    return Router(config_from_flags(RouterConfig, args)).serve()
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    """Offline: the same evaluation as the evaluator service, for one checkpoint file."""
-    import torch
-
+    """Offline: the same evaluation as the evaluator service, for one checkpoint (file or folder)."""
     from ctxnav.config import from_dict
-    from ctxnav.learning.experiment import ExperimentConfig, make_model
-    from ctxnav.learning.suite import PAPER_EPISODES, EvalConfig, EvaluationSuite, markdown_table
-    from ctxnav.services.evaluator.service import write_reports
+    from ctxnav.evaluation import PAPER_EPISODES, EvalConfig, EvaluationSuite, markdown_table, write_reports
+    from ctxnav.experiment import ExperimentConfig, make_model, with_local_cache
+    from ctxnav.learning.checkpoint import CheckpointError, find_checkpoint
 
-    state = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
-    if not isinstance(state, dict) or "model" not in state or "config" not in state:
-        raise SystemExit(f"{args.checkpoint} is not a ctxnav learner checkpoint (needs 'model' and 'config')")
-    experiment = from_dict(ExperimentConfig, state["config"])
+    try:
+        checkpoint = find_checkpoint(args.checkpoint)
+    except CheckpointError as e:
+        raise SystemExit(f"ctxnav eval: {e}") from None
+    experiment = from_dict(ExperimentConfig, checkpoint.config)
     if args.cache_dir is not None:
-        from dataclasses import replace
-
-        cache = None if args.cache_dir.lower() == "none" else args.cache_dir
-        experiment = replace(experiment, world=replace(experiment.world, cache_dir=cache))
+        experiment = with_local_cache(experiment, args.cache_dir)
     model = make_model(experiment)
-    model.load_state_dict(state["model"])
-    episodes = PAPER_EPISODES if args.full else args.episodes
-    suite = EvaluationSuite(experiment, EvalConfig(episodes_per_pair=episodes, seed=args.seed))
-    results = suite.evaluate(model, Path(args.out_dir) / "pictures" / f"v{state['version']}", progress_seconds=1.0)
-    write_reports(Path(args.out_dir), int(state["version"]), int(state["frames"]), results)
-    print(f"weights version {state['version']} ({state['frames']} frames), {episodes} episodes per scene and target")
-    print("\nwith the Done signal:\n" + markdown_table(results, mode="done"))
-    print("\nwithout the Done signal:\n" + markdown_table(results, mode="no_done"))
-    print(f"\nresults in {args.out_dir}/results.jsonl and table.md, pictures in {args.out_dir}/pictures/")
+    model.load_state_dict(checkpoint.model)
+    eval_config = merge(EvalConfig(), path_overrides(args, EVAL_FLAGS))
+    if args.full:
+        eval_config = merge(eval_config, {"episodes_per_pair": PAPER_EPISODES})
+    suite = EvaluationSuite(experiment, eval_config)
+    out, method = Path(args.out_dir), experiment.model.name
+    results = suite.evaluate(model, out / "pictures" / f"v{checkpoint.version}", progress_seconds=1.0)
+    write_reports(out, checkpoint.version, checkpoint.frames, results, method)
+    print(
+        f"{method}, weights version {checkpoint.version} ({checkpoint.frames} frames),"
+        f" {eval_config.episodes_per_pair} episodes per scene and target\n"
+    )
+    print("with the Done signal:\n" + markdown_table(results, method, mode="done"))
+    print("\nwithout the Done signal:\n" + markdown_table(results, method, mode="no_done"))
+    print(f"\nresults in {out}/results.jsonl and table.md, pictures in {out}/pictures/")
     return 0
 
 
@@ -372,13 +266,20 @@ def cmd_cluster(args: argparse.Namespace) -> int:
     """The main job: a learner, actors and an evaluator, as processes on Zenoh peers over loopback."""
     from ctxnav.services.launcher import ClusterConfig, run_cluster
 
-    return run_cluster(_experiment(args), _config_from_flags(ClusterConfig, args))
+    return run_cluster(_experiment(args), config_from_flags(ClusterConfig, args))
 
 
 SERVICES = ("learner", "actor", "evaluator", "router", "cluster")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from ctxnav.evaluation import EvalConfig
+    from ctxnav.services.actor.service import ActorServiceConfig
+    from ctxnav.services.evaluator.service import EvaluatorServiceConfig
+    from ctxnav.services.launcher import ClusterConfig
+    from ctxnav.services.learner.service import LearnerServiceConfig
+    from ctxnav.services.router import RouterConfig
+
     parser = argparse.ArgumentParser(prog="ctxnav", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -399,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
     p.add_argument("--split", choices=["train", "validation", "test", "all"], default="train")
     p.add_argument("--indices", help="explicit indices, e.g. 0-9 or 3,25 (overrides --split)")
-    p.add_argument("--train-scenes", type=int, default=Splits.train_scenes, help="train scenes used per room type")
+    add_path_flags(p, Splits, SPLITS_FLAGS)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes (default: all CPUs)")
     p.add_argument("--rgb", action="store_true", help="also cache RGB frames (large; see docs/benchmarks.md)")
     _add_world_args(p)
@@ -409,60 +310,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "suite",
         choices=["world", "learning", "throughput"],
-        help="world: scenes, renders, steps, cache; learning: context grid, policy inference, learner updates",
+        help="world: scenes, renders, steps, cache; learning: context grid, policy inference, learner updates;"
+        " throughput: the learner and actors as processes",
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
     p.add_argument("--json", help="write the results as JSON here")
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("train", help="train a policy (--local: in-process actors, for debugging and small runs)")
-    p.add_argument("--local", action="store_true", help="run the learner with in-process actors")
+    p = sub.add_parser(
+        "train",
+        help="train a policy in this one process (acting and learning alternate: for debugging and small runs;"
+        " the distributed run is `ctxnav cluster`)",
+    )
+    p.add_argument(
+        "--local", action="store_true", help="accepted for older scripts: `ctxnav train` always trains in-process"
+    )
     p.add_argument("--minutes", type=float, help="stop after this many minutes even if frames are left")
     p.add_argument("--eval-episodes", type=int, default=0, help="fixed evaluation episodes per scene and target")
     p.add_argument("--log-interval", type=float, default=10.0, help="seconds between status lines")
-    p.add_argument("--run-dir", default="runs/train-local", help="learning curve, config, model, evaluation")
+    p.add_argument("--run-dir", default="runs/train-local", help="learning curve, config, checkpoint, evaluation")
     _add_experiment_args(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("learner", help="the learner service (python -m ctxnav.services.learner)")
-    _add_learner_args(p)
+    add_config_flags(p.add_argument_group("learner service"), LearnerServiceConfig)
     _add_experiment_args(p)
     p.set_defaults(func=cmd_learner)
 
     p = sub.add_parser("actor", help="an actor service (python -m ctxnav.services.actor)")
-    _add_actor_args(p)
+    add_config_flags(p, ActorServiceConfig)
     p.set_defaults(func=cmd_actor)
 
     p = sub.add_parser("evaluator", help="the evaluator service (python -m ctxnav.services.evaluator)")
-    _add_evaluator_args(p)
+    add_config_flags(p, EvaluatorServiceConfig, names={"episodes_per_pair": "--episodes"})
     p.set_defaults(func=cmd_evaluator)
 
     p = sub.add_parser("router", help="a Zenoh router (zenohd's job) for client-mode services on other networks")
-    p.add_argument("--listen", nargs="+", help="endpoints (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
-    p.add_argument("--connect", nargs="*", default=[], help="other routers to connect to")
-    p.add_argument(
-        "--zenoh-config", help="a Zenoh json5 config, e.g. deploy/zenoh/router.json5 (mode is set to router)"
-    )
+    add_config_flags(p, RouterConfig)
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("eval", help="evaluate a checkpoint offline and print the paper's tables")
-    p.add_argument("--checkpoint", required=True, help="a learner checkpoint (checkpoint-*.pt)")
-    p.add_argument("--episodes", type=int, default=5, help="episodes per scene and target (quick)")
+    p.add_argument("--checkpoint", required=True, help="a checkpoint file, or a folder of them (its newest)")
+    add_path_flags(p, EvalConfig, EVAL_FLAGS)
     p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
-    p.add_argument("--seed", type=int, default=0, help="fixes the episodes and the policy's sampling")
     p.add_argument("--out-dir", default="runs/eval", help="results.jsonl, table.md, pictures/")
-    p.add_argument("--cache-dir", help="scene cache folder (default: the run's)")
+    p.add_argument("--cache-dir", help="scene cache folder (default: this host's; 'none' disables it)")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("cluster", help="the main job: learner, actors and evaluator on this machine")
-    p.add_argument("--run", default="local", help="run name (key expressions under ctxnav/<run>/)")
-    p.add_argument("--run-dir", default="runs/local", help="checkpoints, logs, evaluation reports, previews")
-    p.add_argument("--actors", type=int, help="actor processes (default: one per CPU beyond the first)")
-    p.add_argument("--zenoh-port", type=int, default=7447, help="the learner's loopback endpoint port")
-    p.add_argument("--eval-every-frames", type=int, default=500_000, help="learned frames between evaluations")
-    p.add_argument("--validation", action="store_true", help="the evaluator keeps the best weights on scenes 20-24")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes for scene precompute")
-    p.add_argument("--max-seconds", type=float, help="stop the cluster after this long")
+    add_config_flags(p.add_argument_group("cluster"), ClusterConfig, file_flag=False)
     _add_experiment_args(p)
     p.set_defaults(func=cmd_cluster)
     return parser

@@ -2,29 +2,31 @@
 
 It renders the train and test scenes into the cache first (in parallel, with progress), writes
 the run config, then starts the learner (the rendezvous peer on 127.0.0.1), the actors and the
-evaluator as processes, all Zenoh peers over loopback with multicast scouting off. It lists the
-actors for Prometheus (a targets file in the run dir), prints where the metrics and reports are,
-shows a status line scraped from the learner's /metrics, and on Ctrl-C (or SIGTERM, or the
-learner finishing its frame budget) stops everything cleanly.
+evaluator as processes from their config objects (`ctxnav.services.processes`), all Zenoh peers
+over loopback with multicast scouting off. It lists the actors for Prometheus (a targets file in
+the run dir), prints where the metrics and reports are, shows a status line scraped from the
+learner's /metrics, and on Ctrl-C (or SIGTERM, or the learner finishing its frame budget) stops
+everything cleanly.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
 import sys
 import time
-import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
-from prometheus_client.parser import text_string_to_metric_families
-
 from ctxnav.config import to_dict
-from ctxnav.learning.experiment import ExperimentConfig
+from ctxnav.experiment import ExperimentConfig
+from ctxnav.service import Deadline
+from ctxnav.services.actor.service import ActorServiceConfig
+from ctxnav.services.evaluator.service import EvaluatorServiceConfig
+from ctxnav.services.learner.service import LearnerServiceConfig
+from ctxnav.services.processes import ServiceProcess, scrape, start_service
+from ctxnav.storage import write_image, write_json
 from ctxnav.world.precompute import precompute
 from ctxnav.world.preview import scene_preview
 from ctxnav.world.scene import Scene
@@ -35,20 +37,15 @@ ACTOR_TARGETS = "prometheus-actors.json"  # in the run dir; deploy/prometheus.ym
 
 @dataclass(frozen=True)
 class ClusterConfig:
-    run: str = "local"
-    run_dir: str = "runs/local"
-    actors: int | None = None  # None: one per CPU beyond the first (the learner's)
-    zenoh_port: int = 7447
-    eval_every_frames: int = 500_000
+    run: str = "local"  # run name (key expressions under ctxnav/<run>/)
+    run_dir: str = "runs/local"  # checkpoints, logs, evaluation reports, previews, the services' configs
+    actors: int | None = None  # actor processes (None: one per CPU beyond the first, the learner's)
+    zenoh_port: int = 7447  # the learner's loopback endpoint port
+    eval_every_frames: int = 500_000  # learned frames between evaluations
     validation: bool = False  # the evaluator also runs the validation scenes and keeps eval/best.pt
-    workers: int = os.cpu_count() or 1
-    max_seconds: float | None = None
-    status_seconds: float = 10.0
-
-
-def _scrape(port: int) -> dict[str, float]:
-    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=2).read().decode()
-    return {s.name: s.value for family in text_string_to_metric_families(text) for s in family.samples}
+    workers: int = os.cpu_count() or 1  # processes for the scene precompute
+    max_seconds: float | None = None  # stop the cluster after this long (None: at the frame budget, or Ctrl-C)
+    status_seconds: float = 10.0  # seconds between status lines
 
 
 def write_actor_targets(path: Path, ports: list[int]) -> None:
@@ -56,9 +53,7 @@ def write_actor_targets(path: Path, ports: list[int]) -> None:
     stops at 9117, and the cluster starts one actor per CPU beyond the first. The labels are the
     static targets' own, so an actor listed in both is scraped once. Replaced atomically, since
     Prometheus watches the file."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps([{"targets": [f"127.0.0.1:{p}" for p in ports], "labels": {"host": "local"}}]) + "\n")
-    os.replace(tmp, path)
+    write_json(path, [{"targets": [f"127.0.0.1:{p}" for p in ports], "labels": {"host": "local"}}])
 
 
 def prepare(experiment: ExperimentConfig, run_dir: Path, workers: int, validation: bool = False) -> None:
@@ -68,81 +63,70 @@ def prepare(experiment: ExperimentConfig, run_dir: Path, workers: int, validatio
     evaluated = [scene for split in held_out for scene in experiment.scene_ids(split)]
     if experiment.world.cache_dir:
         precompute(train + evaluated, experiment.world, workers=workers)
-    previews = run_dir / "previews"
-    previews.mkdir(parents=True, exist_ok=True)
     for room, index in train:
         scene = Scene(room, index, experiment.world)
-        cv2.imwrite(str(previews / f"{scene.name}.png"), scene_preview(scene))
+        write_image(run_dir / "previews" / f"{scene.name}.png", scene_preview(scene))
+
+
+def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, object]]:
+    """Each process of the cluster: name -> (service, its config)."""
+    run_dir, endpoint = Path(config.run_dir), (f"tcp/127.0.0.1:{config.zenoh_port}",)
+    return {
+        "learner": (
+            "learner",
+            LearnerServiceConfig(
+                run=config.run,
+                listen=endpoint,
+                metrics_port=LEARNER_METRICS,
+                checkpoint_dir=str(run_dir / "checkpoints"),
+            ),
+        ),
+        **{
+            f"actor-{i}": (
+                "actor",
+                ActorServiceConfig(
+                    run=config.run, connect=endpoint, actor_id=f"local-{i}", metrics_port=FIRST_ACTOR_METRICS + i
+                ),
+            )
+            for i in range(actors)
+        },
+        "evaluator": (
+            "evaluator",
+            EvaluatorServiceConfig(
+                run=config.run,
+                connect=endpoint,
+                metrics_port=EVALUATOR_METRICS,
+                out_dir=str(run_dir / "eval"),
+                every_frames=config.eval_every_frames,
+                validation=config.validation,
+            ),
+        ),
+    }
 
 
 def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
     run_dir = Path(config.run_dir)
     logs = run_dir / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
     print(f"preparing {len(experiment.scene_ids())} train scenes and their test scenes", file=sys.stderr)
     prepare(experiment, run_dir, config.workers, config.validation)
-    config_file = run_dir / "experiment.json"
-    config_file.write_text(json.dumps(to_dict(experiment), indent=1))
+    experiment_file = write_json(run_dir / "experiment.json", to_dict(experiment))
     endpoint = f"tcp/127.0.0.1:{config.zenoh_port}"
     actors = config.actors if config.actors is not None else max(1, (os.cpu_count() or 2) - 1)
-    py = [sys.executable, "-m"]
-    commands = {
-        "learner": [
-            *py,
-            "ctxnav.services.learner",
-            "--config",
-            str(config_file),
-            "--run",
-            config.run,
-            "--listen",
-            endpoint,
-            "--metrics-port",
-            str(LEARNER_METRICS),
-            "--checkpoint-dir",
-            str(run_dir / "checkpoints"),
-        ],
-        **{
-            f"actor-{i}": [
-                *py,
-                "ctxnav.services.actor",
-                "--run",
-                config.run,
-                "--connect",
-                endpoint,
-                "--actor-id",
-                f"local-{i}",
-                "--metrics-port",
-                str(FIRST_ACTOR_METRICS + i),
-            ]
-            for i in range(actors)
-        },
-        "evaluator": [
-            *py,
-            "ctxnav.services.evaluator",
-            "--run",
-            config.run,
-            "--connect",
-            endpoint,
-            "--metrics-port",
-            str(EVALUATOR_METRICS),
-            "--out-dir",
-            str(run_dir / "eval"),
-            "--every-frames",
-            str(config.eval_every_frames),
-            *(["--validation"] if config.validation else []),
-        ],
-    }
-    procs: dict[str, subprocess.Popen] = {}
+    procs: dict[str, ServiceProcess] = {}
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     try:
-        for name, cmd in commands.items():
-            # The evaluator runs niced: acting and learning come first on a busy machine.
-            nice = (lambda: os.nice(10)) if name == "evaluator" else None
-            with open(logs / f"{name}.log", "w") as log:
-                procs[name] = subprocess.Popen(
-                    cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=nice
-                )
+        for name, (service, service_config) in service_configs(config, actors).items():
+            procs[name] = start_service(
+                service,
+                service_config,
+                run_dir / "services",
+                name=name,
+                experiment=experiment_file if service == "learner" else None,
+                log_path=logs / f"{name}.log",
+                new_session=True,
+                nice=10 if service == "evaluator" else 0,  # acting and learning come first on a busy machine
+            )
         targets = run_dir / ACTOR_TARGETS
         write_actor_targets(targets, [FIRST_ACTOR_METRICS + i for i in range(actors)])
         print(
@@ -163,20 +147,20 @@ def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
     return 0
 
 
-def _watch(procs: dict[str, subprocess.Popen], budget: int, config: ClusterConfig, stopping: list) -> None:
-    start = time.monotonic()
+def _watch(procs: dict[str, ServiceProcess], budget: int, config: ClusterConfig, stopping: list) -> None:
+    deadline = Deadline(config.max_seconds)
     last = 0.0
     while not stopping:
         if procs["learner"].poll() is not None:
             print(f"the learner exited ({procs['learner'].returncode}); stopping the cluster", file=sys.stderr)
             return
-        if config.max_seconds is not None and time.monotonic() - start >= config.max_seconds:
+        if deadline.passed():
             return
         now = time.monotonic()
         if now - last >= config.status_seconds:
             last = now
             try:
-                m = _scrape(LEARNER_METRICS)
+                m = scrape(LEARNER_METRICS)
             except OSError:
                 m = {}
             frames = m.get("ctxnav_env_frames_total", 0.0)
@@ -192,7 +176,7 @@ def _watch(procs: dict[str, subprocess.Popen], budget: int, config: ClusterConfi
         time.sleep(0.5)
 
 
-def _stop(procs: dict[str, subprocess.Popen]) -> None:
+def _stop(procs: dict[str, ServiceProcess]) -> None:
     for p in procs.values():
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)

@@ -9,44 +9,36 @@ find each other and then need a direct link (docs/deploy.md, "a Zenoh router").
 
 from __future__ import annotations
 
-import logging
-import threading
-from collections.abc import Sequence
-from pathlib import Path
+from dataclasses import dataclass
 
 import zenoh
 
-from ctxnav import wire
-
-log = logging.getLogger("ctxnav.router")
-
-DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)  # loopback unless told otherwise, like every service
+from ctxnav.service import Service, SessionConfig
 
 
-class Router:
+@dataclass(frozen=True)
+class RouterConfig(SessionConfig):
+    listen: tuple[str, ...] | None = None  # endpoints to listen on (None: tcp/127.0.0.1:7447, or the --zenoh-config
+    # file's)
+    connect: tuple[str, ...] | None = ()  # other routers to connect to
+
+
+class Router(Service):
     """One router-mode Zenoh session: the file's settings (if any), the given endpoints, mode router."""
 
-    def __init__(
-        self, listen: Sequence[str] = (), connect: Sequence[str] = (), config_file: str | Path | None = None
-    ) -> None:
-        self.config = wire.session_config(listen, connect, config_file)
-        self.config.insert_json5("mode", '"router"')
-        self._stop = threading.Event()
+    name = "router"
+    session_mode = "router"
 
-    def run(self) -> int:
-        session = zenoh.open(self.config)
-        try:
-            log.info(
-                "zenoh router %s listening on %s (connecting to %s); Ctrl-C stops it",
-                session.zid(),
-                self.config.get_json("listen/endpoints"),
-                self.config.get_json("connect/endpoints"),
-            )
-            self._stop.wait()
-        finally:
-            session.close()
-        log.info("router stopped")
-        return 0
+    def __init__(self, config: RouterConfig = RouterConfig()) -> None:
+        super().__init__(config)
 
-    def stop(self, *_: object) -> None:
-        self._stop.set()
+    def describe(self, session: zenoh.Session) -> str:
+        cfg = self.config
+        listen, connect = cfg.endpoints()
+        return (
+            f"zenoh router {session.zid()} listening on {cfg.shown(listen)}"
+            f" (connecting to {cfg.shown(connect)}); Ctrl-C stops it"
+        )
+
+    def work(self, session: zenoh.Session) -> None:
+        self.stopping.wait()

@@ -8,12 +8,22 @@ full dotted path, e.g. "learner.gamma must be a number, got 'high'".
 
 TOML has no null: a field whose value is None can only be left out of a TOML file (it then takes
 its default); JSON files can say null.
+
+A field's documentation is the comment after it in the class (continued on the comment lines
+right below), or else the comment lines right above it: `field_docs` reads them, so that the
+command line's help is the config's own text and the two cannot drift.
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
+import inspect
+import io
 import json
+import textwrap
+import tokenize
 import types
 import typing
 from collections.abc import Mapping
@@ -217,3 +227,55 @@ def _describe(tp: Any) -> str:
 def _plural(tp: Any) -> str:
     plurals = {bool: "booleans", int: "integers", float: "numbers", str: "strings"}
     return plurals.get(tp, f"items ({_describe(tp)})")
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """Each field's documentation (see the module docstring); a subclass's own overrides its base's."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if dataclasses.is_dataclass(klass):
+            docs.update(_own_field_docs(klass))
+    return docs
+
+
+_TOOL_COMMENTS = ("noqa", "fmt:", "type:")
+
+
+@functools.cache
+def _own_field_docs(cls: type) -> dict[str, str]:
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):  # no source (a frozen install): no help texts, nothing else changes
+        return {}
+    comments = {
+        token.start[0]: token.string.lstrip("#").strip()
+        for token in tokenize.generate_tokens(io.StringIO(source).readline)
+        if token.type == tokenize.COMMENT and not token.string.lstrip("#").strip().startswith(_TOOL_COMMENTS)
+    }
+    lines = source.splitlines()
+
+    def comment_only(number: int) -> bool:
+        return number in comments and lines[number - 1].lstrip().startswith("#")
+
+    body = ast.parse(source).body[0].body
+    fields = [
+        (n.target.id, n.lineno, n.end_lineno)
+        for n in body
+        if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name)
+    ]
+    docs, used = {}, set()
+    for name, first, last in fields:
+        own = [n for n in range(first, last + 1) if n in comments]
+        if own:  # the comment after the field, and its continuation lines
+            below = last + 1
+            while comment_only(below):
+                own.append(below)
+                below += 1
+        else:  # the comment lines right above it
+            above = first - 1
+            while comment_only(above) and above not in used:
+                own.insert(0, above)
+                above -= 1
+        used.update(own)
+        docs[name] = " ".join(comments[n] for n in own)
+    return docs

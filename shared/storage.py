@@ -1,9 +1,13 @@
-"""Keyed `.npz` files: the one way the project caches arrays on disk.
+"""Files that a crash must not corrupt, and keyed `.npz` files (the one way arrays are cached).
 
-A file stores its arrays plus the text of the key it was written for; a reader passes the key it
-expects and gets a `CacheError` for anything it cannot use (another key, a truncated or corrupt
-file, a missing array), never silently stale data. Files are written atomically (temporary file,
-fsync, rename) and read without pickle.
+`atomic_write` is the project's one way to write such a file: a temporary file beside it, fsync,
+rename, so a reader (or a restart after a kill) sees the old file or the complete new one, never
+half of one. Checkpoints, configs, reports, pictures, Prometheus target files and caches all go
+through it.
+
+A keyed `.npz` file stores its arrays plus the text of the key it was written for; a reader passes
+the key it expects and gets a `CacheError` for anything it cannot use (another key, a truncated or
+corrupt file, a missing array), never silently stale data. They are read without pickle.
 """
 
 from __future__ import annotations
@@ -13,8 +17,11 @@ import json
 import os
 import tempfile
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
+import cv2
 import numpy as np
 
 _READ_ERRORS = (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError, UnicodeDecodeError)
@@ -33,21 +40,54 @@ def key_hash(meta: dict) -> str:
     return hashlib.sha256(key_text(meta).encode()).hexdigest()
 
 
-def write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray]) -> None:
-    """Write `arrays` and the key `meta` to `path` atomically; readable by all (0644)."""
+def atomic_write(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
+    """Create or replace `path` with what `write(file)` writes, atomically; readable by all (0644)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, key=np.frombuffer(key_text(meta).encode(), dtype=np.uint8), **arrays)
+            write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes files private; caches are for every user of the machine
+        os.chmod(tmp, 0o644)  # mkstemp makes files private; runs and caches are for every user of the machine
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return path
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    return atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def write_json(path: str | Path, data: object) -> Path:
+    return write_text(path, json.dumps(data, indent=1) + "\n")
+
+
+def append_line(path: str | Path, line: str) -> Path:
+    """`line` added to a text file of lines (JSON lines), atomically: the file is rewritten whole, so
+    a crash leaves it with or without the new line, never with half of it. For small files."""
+    path = Path(path)
+    old = path.read_bytes() if path.exists() else b""
+    return atomic_write(path, lambda f: f.write(old + line.rstrip("\n").encode() + b"\n"))
+
+
+def write_image(path: str | Path, image: np.ndarray) -> Path:
+    """A BGR image as PNG or JPEG, by the name's suffix; ValueError for a name opencv cannot encode."""
+    try:
+        ok, encoded = cv2.imencode(Path(path).suffix or ".", image)
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise ValueError(f"cannot write image {str(path)!r}: use a .png or .jpg name")
+    return atomic_write(path, lambda f: f.write(encoded.tobytes()))
+
+
+def write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Write `arrays` and the key `meta` to `path` atomically."""
+    atomic_write(path, lambda f: np.savez(f, key=np.frombuffer(key_text(meta).encode(), dtype=np.uint8), **arrays))
 
 
 def read_npz(path: Path, meta: dict, names: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -1,15 +1,15 @@
 """Every Zenoh key expression and message schema of a run, in one module.
 
-Key expressions, all under `ctxnav/<run>/` (`Keys(run)` builds them):
+Key expressions, all under `ctxnav/<run>/` (`Keys(run)` builds them; eval. is the evaluation message):
 
-| key                                 | written by                      | read by                     | message    |
-| ----------------------------------- | ------------------------------- | --------------------------- | ---------- |
-| ctxnav/<run>/rollouts/<actor_id>    | each actor (BLOCK publisher)    | learner, subscribed to `*`  | rollout    |
-| ctxnav/<run>/weights                | learner after updates (BLOCK)   | actors, evaluator           | weights    |
-| ctxnav/<run>/query/weights          | learner's queryable             | late joiners, `fetch(...)`  | weights    |
-| ctxnav/<run>/query/config           | learner's queryable (run owner) | actors, evaluator at start  | config     |
-| ctxnav/<run>/alive/actor/<actor_id> | each actor's liveliness token   | learner, liveliness on `*`  | (none)     |
-| ctxnav/<run>/evaluation             | evaluator                       | learner, dashboards         | evaluation |
+| key                                 | written by                    | read by                              | message |
+| ----------------------------------- | ----------------------------- | ------------------------------------ | ------- |
+| ctxnav/<run>/rollouts/<actor_id>    | each actor (BLOCK publisher)  | learner, subscribed to `*`           | rollout |
+| ctxnav/<run>/weights                | learner after updates (BLOCK) | actors, evaluator                    | weights |
+| ctxnav/<run>/query/weights          | learner's queryable           | actors, evaluator joining (join_run) | weights |
+| ctxnav/<run>/query/config           | learner's queryable           | actors, evaluator joining (join_run) | config  |
+| ctxnav/<run>/alive/actor/<actor_id> | each actor's liveliness token | learner, liveliness on `*`           | (none)  |
+| ctxnav/<run>/evaluation             | evaluator, per split          | learner: log line, ctxnav_run_*      | eval.   |
 
 Messages are msgpack maps `{"kind": str, "schema": int, ...}`; numpy arrays travel as
 `{"dtype": name, "shape": [...], "data": bytes}` (little-endian, C order) with only the dtypes in
@@ -41,21 +41,21 @@ on one network never find each other by accident. Opening a session whose connec
 not up yet does not fail; it keeps retrying, so services may start in any order.
 
 Zenoh runs callbacks on its own threads: they must not block or do heavy work. Hand the raw
-payload to a bounded queue and decode on the consumer's thread:
+payload to a mailbox and decode on the consumer's thread, as the services do: `Latest` keeps only
+the newest message (weights), `Inbox` a bounded queue that drops its oldest (rollouts):
 
-    inbox: queue.Queue[bytes] = queue.Queue(maxsize=64)
-
-    def on_rollout(sample: zenoh.Sample) -> None:
+    inbox = Inbox(size=16)
+    session.declare_subscriber(keys.rollouts_wildcard, inbox.put)
+    for payload in inbox.take(2, timeout=0.2):  # on the service's own thread
         try:
-            inbox.put_nowait(sample.payload.to_bytes())
-        except queue.Full:
-            drops.drop(ROLLOUT, WireError("backlog", "rollout inbox is full"))
-
-    session.declare_subscriber(keys.rollouts_wildcard, on_rollout)
+            message = decode_rollout(payload)
+        except WireError as error:
+            drops.drop(ROLLOUT, error)
 """
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import math
@@ -74,9 +74,8 @@ import torch
 import zenoh
 
 from ctxnav.config import from_dict, to_dict
-from ctxnav.learning.experiment import ExperimentConfig
-from ctxnav.learning.rollout import Rollout
-from ctxnav.learning.vec_env import EpisodeStats
+from ctxnav.experiment import ExperimentConfig
+from ctxnav.learning.rollout import EpisodeStats, Rollout
 from ctxnav.models.policies import ModelConfig
 from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
 
@@ -92,7 +91,7 @@ DEFAULT_LIMITS: Mapping[str, int] = MappingProxyType(
 DTYPES = frozenset({"bool", "uint8", "int32", "int64", "float16", "float32", "float64"})
 MAX_DIMS = 8
 REASONS = frozenset(
-    {"oversized", "malformed", "wrong_kind", "wrong_schema", "bad_field", "non_finite", "invalid_rollout", "backlog"}
+    {"oversized", "malformed", "wrong_kind", "wrong_schema", "bad_field", "non_finite", "invalid_rollout"}
 )
 OUTCOMES = (SUCCESS, DONE_FAILURE, LOST_FAILURE)
 EPISODE_FIELDS = {  # EpisodeStats field -> its type on the wire
@@ -215,6 +214,36 @@ class Latest:
         with self._lock:
             payload, self._payload = self._payload, None
         return payload
+
+
+class Inbox:
+    """A bounded queue of payloads filled from a Zenoh callback: when full, the oldest is dropped
+    (and counted in `overflow`), since the newest rollouts are the least stale."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.overflow = 0
+        self._items: collections.deque[bytes] = collections.deque()
+        self._lock = threading.Lock()
+        self._ready = threading.Event()
+
+    def put(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            if len(self._items) >= self.size:
+                self._items.popleft()
+                self.overflow += 1
+            self._items.append(payload)
+            self._ready.set()
+
+    def take(self, n: int, timeout: float) -> list[bytes]:
+        """Up to `n` payloads, oldest first, waiting up to `timeout` seconds for the first."""
+        self._ready.wait(timeout)
+        with self._lock:
+            out = [self._items.popleft() for _ in range(min(n, len(self._items)))]
+            if not self._items:
+                self._ready.clear()
+            return out
 
 
 # ---- messages -------------------------------------------------------------------------------
@@ -551,14 +580,18 @@ def _brief(value: Any) -> str:
 
 
 def session_config(
-    listen: Sequence[str] = (), connect: Sequence[str] = (), config_file: str | Path | None = None
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    config_file: str | Path | None = None,
+    mode: str | None = None,
 ) -> zenoh.Config:
     """Peer mode, multicast scouting off, exactly the given endpoints (e.g. "tcp/127.0.0.1:7447").
 
     With `config_file` (a Zenoh json5 config, e.g. deploy/zenoh/tls-peer.json5 for TLS and access
     control) the file is the base: it keeps what it sets, the endpoints given here replace its
     own, and whatever it leaves at Zenoh's default gets ours (peer mode, no multicast scouting,
-    no listener: Zenoh's own default would listen on every interface).
+    no listener: Zenoh's own default would listen on every interface). `mode` ("router" for
+    `ctxnav router`) overrides the mode whatever the file says.
     """
     for name, endpoints in (("listen", listen), ("connect", connect)):
         if isinstance(endpoints, str):
@@ -583,6 +616,8 @@ def session_config(
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if ours("connect/endpoints", bool(connect)):
         config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if mode is not None:
+        config.insert_json5("mode", json.dumps(mode))
     return config
 
 
@@ -592,6 +627,7 @@ def open_session(
     config_file: str | Path | None = None,
     stop: threading.Event | None = None,
     max_backoff: float = 10.0,
+    mode: str | None = None,
 ) -> zenoh.Session | None:
     """A peer session. Give the rendezvous service `listen` and the others `connect` (plus
     `listen=["tcp/<own address>:0"]` where they talk to each other, see the module docstring).
@@ -603,7 +639,7 @@ def open_session(
     order in client mode too; None only if `stop` is set meanwhile. (Zenoh's own infinite connect
     timeout would block in Rust, deaf to SIGTERM.)
     """
-    config = session_config(listen, connect, config_file)
+    config = session_config(listen, connect, config_file, mode)
     for delay in _backoff(max_backoff):
         try:
             return zenoh.open(config)

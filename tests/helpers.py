@@ -2,16 +2,37 @@
 
 from __future__ import annotations
 
-import socket
 import time
+import urllib.request
 from pathlib import Path
 
+from prometheus_client.parser import text_string_to_metric_families
 
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now (for Zenoh endpoints and /metrics)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from ctxnav.experiment import ExperimentConfig
+from ctxnav.services.processes import free_port
+from ctxnav.world.render import RenderConfig
+from ctxnav.world.scene import WorldConfig
+
+__all__ = ["SMALL_RUN", "free_port", "scrape", "wait_for", "wait_for_training"]
+
+# A run small enough for tests: one bathroom, one target, 96x72 renders, 8 episode slots.
+SMALL_RUN = ExperimentConfig(
+    room_types=("bathroom",),
+    scene_indices=(1,),
+    targets=("LightSwitch",),
+    world=WorldConfig(render=RenderConfig(width=96, height=72)),
+    num_envs=8,
+)
+
+
+def scrape(port: int) -> dict[tuple[str, tuple], float]:
+    """A /metrics page on 127.0.0.1 as {(sample name, sorted labels): value}."""
+    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+    return {
+        (s.name, tuple(sorted(s.labels.items()))): s.value
+        for family in text_string_to_metric_families(text)
+        for s in family.samples
+    }
 
 
 def wait_for(what: str, condition, timeout: float = 90.0, procs=()) -> None:

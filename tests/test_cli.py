@@ -109,7 +109,7 @@ def _train(tmp_path, model, frames):
 
 
 def test_train_local_writes_curve_model_and_evaluation(tmp_path):
-    import torch
+    from ctxnav.learning.checkpoint import CheckpointDir
 
     run, out = _train(tmp_path, "ours_grid", 4000)
     assert "frames " in out.stderr and " fps | episodes " in out.stderr  # the progress line
@@ -118,8 +118,29 @@ def test_train_local_writes_curve_model_and_evaluation(tmp_path):
     assert curve[-1]["frames"] >= 4000 and {"success", "spl", "fps", "loss", "entropy"} <= set(curve[-1])
     final = json.loads((run / "final_eval.json").read_text())
     assert final["overall"]["episodes"] == 6 and set(final["rooms"]) == {"bathroom"}
-    state = torch.load(run / "model.pt", weights_only=True)
+    checkpoint, path = CheckpointDir(run / "checkpoints").latest(resumable=True)  # the one checkpoint format
+    state = checkpoint.model
     assert "policy.weight" in state and json.loads((run / "config.json").read_text())["model"]["name"] == "ours_grid"
+    assert checkpoint.frames == curve[-1]["frames"] and f"weights in {path}" in out.stdout
+
+    # what `ctxnav train` wrote, `ctxnav eval` evaluates, by file or by the run's checkpoint folder
+    for target in (path, run / "checkpoints"):
+        evaluated = ctxnav("eval", "--checkpoint", str(target), "--episodes", "1", "--out-dir", str(tmp_path / "eval"))
+        assert f"ours_grid, weights version {checkpoint.version} ({checkpoint.frames} frames)" in evaluated.stdout
+        assert "| known scenes known targets | ours_grid |" in evaluated.stdout
+
+
+def test_eval_refuses_what_is_not_a_checkpoint_by_name(tmp_path):
+    import torch
+
+    bare = tmp_path / "model.pt"
+    torch.save(torch.nn.Linear(2, 1).state_dict(), bare)  # what `train --local` once wrote
+    out = ctxnav("eval", "--checkpoint", str(bare), check=False)
+    assert (
+        out.returncode != 0 and f"{bare} is not a ctxnav checkpoint" in out.stderr and "bare state dict" in out.stderr
+    )
+    out = ctxnav("eval", "--checkpoint", str(tmp_path), check=False)
+    assert out.returncode != 0 and "no readable checkpoint" in out.stderr
 
 
 def test_train_local_with_the_visual_branch_uses_cnn_features(tmp_path):

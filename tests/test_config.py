@@ -8,7 +8,7 @@ import pytest
 
 from ctxnav import config as config_module
 from ctxnav.config import from_dict, load_config_file, merge, to_dict
-from ctxnav.learning.experiment import ExperimentConfig
+from ctxnav.experiment import ExperimentConfig
 from ctxnav.learning.learner import LearnerConfig
 from ctxnav.models.policies import ModelConfig
 from ctxnav.world.render import RenderConfig

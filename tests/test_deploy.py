@@ -14,7 +14,7 @@ from prometheus_client import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
-from ctxnav.metrics import Metrics
+from ctxnav.metrics import ActorMetrics, EvaluatorMetrics, LearnerMetrics
 from tests.helpers import free_port
 
 DEPLOY = Path(__file__).parent.parent / "deploy"
@@ -22,19 +22,21 @@ CLIENT_ROLES = ("actor", "evaluator", "stranger")  # certificate CNs ctxnav-<rol
 
 
 def exported_series() -> dict[str, set[str]]:
-    m = Metrics("learner")
-    m.episodes.labels("actor", "success").inc()
-    m.rollouts_dropped.labels("stale").inc()
-    m.count_drop("rollout", "malformed")
-    m.loss.labels("total").set(1)
-    m.update_seconds.observe(0.01)
-    m.policy_lag.observe(1)
-    for gauge in m.eval.values():
+    """Every series the three services export (with each labelled family used once), by name."""
+    actor, learner, evaluator = ActorMetrics(), LearnerMetrics(), EvaluatorMetrics()
+    actor.episodes.labels("actor", "success").inc()
+    learner.rollouts_dropped.labels("stale").inc()
+    learner.count_drop("rollout", "malformed")
+    learner.loss.labels("total").set(1)
+    learner.update_seconds.observe(0.01)
+    learner.policy_lag.observe(1)
+    for gauge in evaluator.eval.values():
         gauge.labels("known_scenes_known_targets", "kitchen", "true").set(0.5)
     series: dict[str, set[str]] = {}
-    for family in text_string_to_metric_families(generate_latest(m.registry).decode()):
-        for s in family.samples:
-            series.setdefault(s.name, set()).update(s.labels)
+    for m in (actor, learner, evaluator):
+        for family in text_string_to_metric_families(generate_latest(m.registry).decode()):
+            for s in family.samples:
+                series.setdefault(s.name, set()).update(s.labels)
     return series
 
 
@@ -131,6 +133,7 @@ def tls_dir(tmp_path_factory) -> Path:
     return tmp
 
 
+@pytest.mark.cluster
 def test_mutual_tls_configs_carry_rollouts_and_weights(tls_dir):
     port = free_port()
     keys = wire.Keys("default")
@@ -153,6 +156,7 @@ def test_mutual_tls_configs_carry_rollouts_and_weights(tls_dir):
         learner.close()
 
 
+@pytest.mark.cluster
 def test_a_client_without_a_certificate_is_refused(tls_dir):
     port = free_port()
     client = _config(tls_dir, "tls-client.json5", port)
@@ -233,11 +237,13 @@ ACTOR_MAY = {"put rollouts", "query config", "liveliness", "weights broadcast"}
 EVALUATOR_MAY = {"put evaluation", "query config", "weights broadcast"}
 
 
+@pytest.mark.cluster
 @pytest.mark.parametrize(("role", "allowed"), [("actor", ACTOR_MAY), ("evaluator", EVALUATOR_MAY), ("stranger", set())])
 def test_access_control_gives_each_certificate_only_its_role(tls_dir, role, allowed):
     assert _what_gets_through(tls_dir, role) == allowed
 
 
+@pytest.mark.cluster
 def test_without_access_control_a_certificate_can_forge_weights(tls_dir):
     """The control for the test above: the same traffic over plain mTLS lets forged weights in."""
     port = free_port()
@@ -264,6 +270,7 @@ def _in_mode(path: Path, mode: str) -> zenoh.Config:
     return config
 
 
+@pytest.mark.cluster
 def test_access_control_on_a_router_between_client_mode_learner_and_actor(tls_dir):
     """access-control.json5 enforced by a router (mode: "router"): the learner (CN ctxnav-learner)
     and an actor connect to it in client mode over mTLS; rollouts and the weights broadcast pass,

@@ -23,10 +23,13 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
-from tests.helpers import free_port, wait_for, wait_for_training
-from tests.test_services import EXPERIMENT
+from ctxnav.services.actor.service import ActorServiceConfig
+from ctxnav.services.learner.service import LearnerServiceConfig
+from ctxnav.services.processes import service_command
+from tests.helpers import SMALL_RUN, free_port, wait_for, wait_for_training
 
 REPO = Path(__file__).parent.parent
+pytestmark = pytest.mark.cluster  # not in the quick loop (pytest -m "not cluster")
 CTXNAV = Path(sys.executable).parent / "ctxnav"  # the entry point next to this interpreter (.venv/bin/ctxnav)
 GET = "import sys, urllib.request; sys.stdout.write(urllib.request.urlopen(sys.argv[1], timeout=3).read().decode())"
 
@@ -154,21 +157,13 @@ def test_actors_on_another_host_join_the_learners_endpoint(hosts):
     hosts.host("b")
     hosts.cable("a", "198.18.0.1", "b", "198.18.0.2")
     learner_metrics, actor_metrics = "http://198.18.0.1:9100/metrics", "http://198.18.0.2:{}/metrics"
-    learner = hosts.run(
-        "a",
-        sys.executable,
-        "-m",
-        "ctxnav.services.learner",
-        "--run",
-        "exp1",
-        "--listen",
-        "tcp/198.18.0.1:7447",
-        "--metrics-address",
-        "198.18.0.1",
-        "--checkpoint-dir",
-        str(hosts.tmp / "checkpoints"),
-        *EXPERIMENT,
+    learner = LearnerServiceConfig(
+        run="exp1",
+        listen=("tcp/198.18.0.1:7447",),
+        metrics_address="198.18.0.1",
+        checkpoint_dir=str(hosts.tmp / "checkpoints"),
     )
+    learner = hosts.run("a", *service_command("learner", learner, hosts.tmp, experiment=SMALL_RUN))
     actors = hosts.run(
         "b",
         "bash",
@@ -200,35 +195,12 @@ def test_client_mode_services_talk_only_through_a_router(hosts):
     hosts.cable("learner", "198.18.1.2", "router", "198.18.1.1")
     hosts.cable("actor", "198.18.2.2", "router", "198.18.2.1")
     client = str(REPO / "deploy" / "zenoh" / "client.json5")
-    learner = hosts.run(
-        "learner",
-        sys.executable,
-        "-m",
-        "ctxnav.services.learner",
-        "--run",
-        "exp1",
-        "--zenoh-config",
-        client,
-        "--connect",
-        "tcp/198.18.1.1:7447",
-        "--checkpoint-dir",
-        str(hosts.tmp / "checkpoints"),
-        *EXPERIMENT,
+    learner = LearnerServiceConfig(
+        run="exp1", zenoh_config=client, connect=("tcp/198.18.1.1:7447",), checkpoint_dir=str(hosts.tmp / "checkpoints")
     )
-    actor = hosts.run(
-        "actor",
-        sys.executable,
-        "-m",
-        "ctxnav.services.actor",
-        "--run",
-        "exp1",
-        "--zenoh-config",
-        client,
-        "--connect",
-        "tcp/198.18.2.1:7447",
-        "--metrics-port",
-        "9110",
-    )
+    learner = hosts.run("learner", *service_command("learner", learner, hosts.tmp, experiment=SMALL_RUN))
+    actor = ActorServiceConfig(run="exp1", zenoh_config=client, connect=("tcp/198.18.2.1:7447",), metrics_port=9110)
+    actor = hosts.run("actor", *service_command("actor", actor, hosts.tmp))
     # Started last: client-mode services wait for their router, so the order does not matter.
     for proc in (learner, actor):
         wait_for(

@@ -4,12 +4,14 @@ import torch
 
 from ctxnav.context.grid import GridConfig
 from ctxnav.learning.collect import RolloutCollector
-from ctxnav.learning.evaluate import run_episodes, summarize
+from ctxnav.learning.evaluate import run_episodes
 from ctxnav.learning.learner import Learner, LearnerConfig
+from ctxnav.learning.measures import summarize
 from ctxnav.learning.rollout import Rollout, concatenate
 from ctxnav.learning.vec_env import VecSearch
 from ctxnav.models.policies import GRID, TARGET_ID, ModelConfig, build_model
-from ctxnav.world.task import EpisodeSampler, TaskConfig
+from ctxnav.world.navigation import DONE
+from ctxnav.world.task import EpisodeSampler, TargetMap, TaskConfig
 
 IDENTITY = np.eye(108, dtype=np.float32)  # grids show only the target: no embedding needed
 
@@ -131,10 +133,24 @@ def test_a_few_hundred_updates_beat_random(bathroom):
     assert trained["spl"] > random_score["spl"]
 
 
+def random_policy_success(target_map: TargetMap, transitions: np.ndarray, starts: np.ndarray, max_steps: int) -> float:
+    """The exact success rate of the uniform random policy over `starts`, within `max_steps`.
+
+    p_k(s) = [s visible] / 9 + sum over the 8 moves of p_{k-1}(next(s, move)) / 9, with p_0 = 0:
+    Done succeeds only where the target is visible and ends the episode elsewhere. This is the
+    level a measured Random should sit near (the paper's AI2-THOR rooms gave it about 5%).
+    """
+    n_actions = transitions.shape[1]
+    moves = transitions[:, [a for a in range(n_actions) if a != DONE]]
+    p = np.zeros(len(transitions))
+    visible = target_map.visible.astype(np.float64)
+    for _ in range(max_steps):
+        p = (visible + p[moves].sum(axis=1)) / n_actions
+    return float(p[starts].mean())
+
+
 def test_measured_random_matches_its_exact_success_rate(bathroom):
     """Random's measured success sits at the level the state graph predicts for it."""
-    from ctxnav.learning.evaluate import random_policy_success
-
     task = TaskConfig(max_steps=300)
     sampler = EpisodeSampler([bathroom], {"bathroom": ("LightSwitch",)}, task, seed=0)
     _, tmap, starts = sampler.tasks[0]

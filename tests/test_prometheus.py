@@ -24,6 +24,7 @@ from ctxnav.services.launcher import ACTOR_TARGETS, EVALUATOR_METRICS, FIRST_ACT
 from tests.helpers import free_port
 from tests.test_services import EXPERIMENT, metric
 
+pytestmark = pytest.mark.cluster  # not in the quick loop (pytest -m "not cluster")
 REPO = Path(__file__).parent.parent
 CONFIG = REPO / "deploy" / "prometheus.yml"
 DASHBOARD = REPO / "deploy" / "grafana" / "ctxnav-dashboard.json"

@@ -8,19 +8,22 @@ import signal
 import subprocess
 import sys
 import time
-import urllib.request
-from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import msgpack
 import numpy as np
 import pytest
 import torch
-from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
-from tests.helpers import free_port, wait_for, wait_for_training
+from ctxnav.experiment import ExperimentConfig
+from ctxnav.services.actor.service import ActorServiceConfig
+from ctxnav.services.evaluator.service import EvaluatorServiceConfig
+from ctxnav.services.learner.service import LearnerServiceConfig
+from ctxnav.services.processes import start_service
+from tests.helpers import SMALL_RUN, free_port, scrape, wait_for, wait_for_training
+
+pytestmark = pytest.mark.cluster  # real service processes: not in the quick loop (pytest -m "not cluster")
 
 EXPERIMENT = [
     "--rooms",
@@ -35,11 +38,11 @@ EXPERIMENT = [
     "72",
     "--num-envs",
     "8",
-]
+]  # SMALL_RUN for the command line (tests/test_prometheus.py)
 
 
 class Cluster:
-    """Starts services as subprocesses with their own cache folder; stops them all at the end."""
+    """Starts services from their configs as subprocesses, with their own cache folder; stops them all at the end."""
 
     def __init__(self, tmp: Path) -> None:
         self.tmp = tmp
@@ -49,30 +52,28 @@ class Cluster:
         self.procs: list[subprocess.Popen] = []
         self.checkpoints = tmp / "checkpoints"
 
-    def start(self, service: str, *args: str, metrics_port: int) -> subprocess.Popen:
-        log = open(self.tmp / f"{service}-{len(self.procs)}.log", "w")  # noqa: SIM115 - closed with the process
-        cmd = [sys.executable, "-m", f"ctxnav.services.{service}", "--metrics-port", str(metrics_port), *args]
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env)
-        proc.log_path = log.name  # type: ignore[attr-defined]
+    def start(self, service: str, config, experiment: ExperimentConfig | None = None) -> subprocess.Popen:
+        name = f"{service}-{len(self.procs)}"
+        proc = start_service(
+            service, config, self.tmp / "services", name, experiment, self.tmp / f"{name}.log", env=self.env
+        )
         self.procs.append(proc)
         return proc
 
-    def learner(self, metrics_port: int, *extra: str) -> subprocess.Popen:
-        return self.start(
-            "learner",
-            "--listen",
-            self.endpoint,
-            "--checkpoint-dir",
-            str(self.checkpoints),
-            "--checkpoint-seconds",
-            "3",
-            *EXPERIMENT,
-            *extra,
+    def learner(self, metrics_port: int, **config) -> subprocess.Popen:
+        learner = LearnerServiceConfig(
+            listen=(self.endpoint,),
+            checkpoint_dir=str(self.checkpoints),
+            checkpoint_seconds=3,
             metrics_port=metrics_port,
+            **config,
         )
+        return self.start("learner", learner, SMALL_RUN)
 
     def actor(self, metrics_port: int, actor_id: str) -> subprocess.Popen:
-        return self.start("actor", "--connect", self.endpoint, "--actor-id", actor_id, metrics_port=metrics_port)
+        return self.start(
+            "actor", ActorServiceConfig(connect=(self.endpoint,), actor_id=actor_id, metrics_port=metrics_port)
+        )
 
     def stop(self) -> None:
         for p in self.procs:
@@ -83,15 +84,6 @@ class Cluster:
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
-
-
-def scrape(port: int) -> dict[tuple[str, tuple], float]:
-    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
-    return {
-        (s.name, tuple(sorted(s.labels.items()))): s.value
-        for family in text_string_to_metric_families(text)
-        for s in family.samples
-    }
 
 
 def metric(port: int, name: str, **labels) -> float:
@@ -199,16 +191,14 @@ def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluste
         cluster.actor(ap2, "actor-2"),
         cluster.start(
             "evaluator",
-            "--connect",
-            cluster.endpoint,
-            "--every-frames",
-            "2000",
-            "--episodes",
-            "1",
-            "--out-dir",
-            str(out),
-            "--validation",
-            metrics_port=ep,
+            EvaluatorServiceConfig(
+                connect=(cluster.endpoint,),
+                every_frames=2000,
+                episodes_per_pair=1,
+                out_dir=str(out),
+                validation=True,
+                metrics_port=ep,
+            ),
         ),
     ]
     session = wire.open_session(connect=[cluster.endpoint], listen=["tcp/127.0.0.1:0"])
@@ -233,7 +223,7 @@ def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluste
         assert set(splits["unseen_scenes_known_targets"]) == {"done", "no_done"}
         overall = splits["unseen_scenes_known_targets"]["done"]["overall"]
         assert overall["episodes"] > 0 and 0 <= overall["spl"] <= overall["success"] <= 1
-        assert "| unseen scenes known targets | Ours |" in (out / "table.md").read_text()
+        assert "| unseen scenes known targets | ours_grid |" in (out / "table.md").read_text()
         assert list((out / "pictures").rglob("*-trajectory.png")) and list((out / "pictures").rglob("*-grid.png"))
         value = metric(
             ep, "ctxnav_eval_success", split="unseen_scenes_known_targets", room_type="bathroom", done_signal="true"
@@ -255,7 +245,9 @@ def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluste
             env=cluster.env,
             timeout=300,
         )
-        assert offline.returncode == 0 and "| unseen scenes known targets | Ours |" in offline.stdout, offline.stderr
+        assert offline.returncode == 0 and "| unseen scenes known targets | ours_grid |" in offline.stdout, (
+            offline.stderr
+        )
     finally:
         subscriber.undeclare()
         session.close()
@@ -316,21 +308,21 @@ def test_malformed_messages_are_dropped_and_counted(cluster):
 
 def test_a_corrupt_checkpoint_is_skipped_and_reported(cluster):
     lp = free_port()
-    learner = cluster.learner(lp, "--max-seconds", "4")
+    learner = cluster.learner(lp, max_seconds=4)
     assert learner.wait(timeout=60) == 0
     saved = sorted(cluster.checkpoints.glob("checkpoint-*.pt"))
     assert saved
     newer = cluster.checkpoints / "checkpoint-9999999999.pt"
     newer.write_bytes(saved[-1].read_bytes()[:1000])  # a truncated "newest" checkpoint
     lp2 = free_port()
-    learner2 = cluster.learner(lp2, "--max-seconds", "4")
+    learner2 = cluster.learner(lp2, max_seconds=4)
     assert learner2.wait(timeout=60) == 0
     log = Path(learner2.log_path).read_text()
     assert "skipping corrupt checkpoint" in log and "checkpoint-9999999999.pt" in log and "resumed from" in log
 
 
 def test_offline_eval_of_a_checkpoint_is_reproducible(cluster):
-    learner = cluster.learner(free_port(), "--max-seconds", "2")
+    learner = cluster.learner(free_port(), max_seconds=2)
     assert learner.wait(timeout=60) == 0
     checkpoint = sorted(cluster.checkpoints.glob("checkpoint-*.pt"))[-1]
     outputs = []
@@ -355,7 +347,7 @@ def test_offline_eval_of_a_checkpoint_is_reproducible(cluster):
             timeout=300,
         )
         assert done.returncode == 0, done.stderr[-2000:]
-        assert "| known scenes known targets | Ours |" in done.stdout and "without the Done signal" in done.stdout
+        assert "| known scenes known targets | ours_grid |" in done.stdout and "without the Done signal" in done.stdout
         assert "evaluating unseen_scenes_unseen_targets (no_done):" in done.stderr  # a progress line per run
         outputs.append(json.loads((out / "results.jsonl").read_text().splitlines()[-1])["results"])
     assert outputs[0] == outputs[1]  # fixed episodes and seeded sampling: two evaluations agree
@@ -387,43 +379,3 @@ def test_an_actor_survives_a_bad_run_config(cluster):
     finally:
         queryable.undeclare()
         session.close()
-
-
-def test_reports_add_a_history_picture_from_the_second_evaluation_on(tmp_path):
-    from ctxnav.learning.suite import SPLIT_COLOURS, SPLITS
-    from ctxnav.services.evaluator.service import write_reports
-
-    def results(success: float) -> dict:
-        out = {}
-        for k, split in enumerate(SPLITS):  # apart, so that no curve hides another
-            s = success + 0.15 * k
-            m = {"episodes": 10, "success": s, "spl": s / 2, "lost_failure": 0.0, "done_failure": 0.0}
-            out[split] = {"done": {"overall": m, "rooms": {"kitchen": m}}}
-        return out
-
-    write_reports(tmp_path, 10, 1000, results(0.1))
-    assert (tmp_path / "table.md").exists() and not (tmp_path / "history.png").exists()
-    write_reports(tmp_path, 20, 2000, results(0.6))
-    image = cv2.imread(str(tmp_path / "history.png"))
-    assert image is not None and image.shape == (420, 900, 3)
-    for split, colour in SPLIT_COLOURS.items():  # each split's curve, not only its legend entry (~60 pixels)
-        assert (image == colour).all(axis=2).sum() > 300, split
-    assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 2
-
-
-def test_best_weights_keep_the_highest_validation_spl_across_restarts(tmp_path):
-    from ctxnav.learning.experiment import ExperimentConfig
-    from ctxnav.services.evaluator.service import BestWeights
-
-    model = torch.nn.Linear(2, 1)
-    weights = wire.WeightsMessage(version=7, frames=700, model={}, state={})
-    best = BestWeights(tmp_path / "best.pt")
-    assert best.offer(0.2, model, ExperimentConfig(), weights)
-    assert not best.offer(0.1, model, ExperimentConfig(), replace(weights, version=8))
-    assert best.offer(0.3, model, ExperimentConfig(), replace(weights, version=9))
-    saved = torch.load(tmp_path / "best.pt", weights_only=True)
-    assert (saved["version"], saved["validation_spl"]) == (9, 0.3) and set(saved["model"]) == {"weight", "bias"}
-    again = BestWeights(tmp_path / "best.pt")  # an evaluator restart keeps the bar
-    assert again.score == 0.3 and not again.offer(0.25, model, ExperimentConfig(), weights)
-    (tmp_path / "best.pt").write_bytes(b"not a checkpoint")
-    assert BestWeights(tmp_path / "best.pt").score == -1.0  # unreadable: replaced by the next evaluation

@@ -15,10 +15,9 @@ import zenoh
 from ctxnav import wire
 from ctxnav.config import to_dict
 from ctxnav.context.grid import GridConfig
-from ctxnav.learning.experiment import ExperimentConfig
+from ctxnav.experiment import ExperimentConfig
 from ctxnav.learning.learner import LearnerConfig
-from ctxnav.learning.rollout import Rollout
-from ctxnav.learning.vec_env import EpisodeStats
+from ctxnav.learning.rollout import EpisodeStats, Rollout
 from ctxnav.models.policies import FEATURES, GRID, TARGET_ID, ModelConfig, build_model
 from ctxnav.wire import Keys, WireError
 from ctxnav.world.render import RenderConfig

@@ -1,1 +1,1 @@
-"""Evaluator service (issue 4): follows the weights and reports SPL and success per split."""
+"""Evaluator service: follows the weights and reports SPL and success per split."""

@@ -1,1 +1,1 @@
-"""Learner service (issue 4): the central A3C/V-trace learner that broadcasts versioned weights."""
+"""Learner service: the central A3C/V-trace learner that broadcasts versioned weights."""

@@ -4,99 +4,74 @@ It listens on the run's rendezvous endpoint, receives rollouts from any number o
 bounded inbox (full: the oldest is dropped and counted), decodes and validates them on its own
 thread, applies the learner core's update (V-trace corrected, stale rollouts dropped), broadcasts
 versioned weights every few updates, answers late joiners' weights and config queries, counts
-live actors by their liveliness tokens, checkpoints atomically every so often and on SIGTERM,
-and on start resumes from the newest valid checkpoint with version and frames continuing.
+live actors by their liveliness tokens, logs the evaluator's reports and exports their latest
+figures (so one scrape of the learner shows the run's quality), checkpoints atomically every so
+often and on SIGTERM, and on start resumes from the newest valid checkpoint with version and
+frames continuing.
 """
 
 from __future__ import annotations
 
 import collections
-import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 import zenoh
 
 from ctxnav import wire
 from ctxnav.config import to_dict
-from ctxnav.learning.checkpoint import load_latest, save_checkpoint
-from ctxnav.learning.experiment import ExperimentConfig, make_model, model_config
+from ctxnav.evaluation import HEADLINE
+from ctxnav.experiment import ExperimentConfig, make_model, model_config
+from ctxnav.learning.checkpoint import CheckpointDir
 from ctxnav.learning.learner import Learner
+from ctxnav.learning.measures import MEASURES
 from ctxnav.learning.rollout import concatenate
-from ctxnav.lifecycle import serve_until_signal
-from ctxnav.metrics import Metrics
-
-log = logging.getLogger("ctxnav.learner")
+from ctxnav.metrics import LearnerMetrics
+from ctxnav.service import RateMeter, Service, ServiceConfig
 
 
 @dataclass(frozen=True)
-class LearnerServiceConfig:
+class LearnerServiceConfig(ServiceConfig):
     """How the learner process runs (what it learns is the ExperimentConfig)."""
 
-    run: str = "default"  # key expressions live under ctxnav/<run>/
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)  # the rendezvous endpoint actors connect to
-    connect: tuple[str, ...] = ()  # e.g. a zenohd router, if the deployment uses one
-    zenoh_config: str | None = None  # a Zenoh json5 file (TLS, access control); the endpoints above override it
-    metrics_address: str = "127.0.0.1"
-    metrics_port: int = 9100  # /metrics; 0 picks a free port
-    checkpoint_dir: str = "runs/default/checkpoints"
-    checkpoint_seconds: float = 120.0  # Sample Factory's default interval
-    keep_checkpoints: int = 3
+    listen: tuple[str, ...] | None = None  # the rendezvous endpoints actors connect to (None: tcp/127.0.0.1:7447, or
+    # the --zenoh-config file's)
+    connect: tuple[str, ...] | None = ()  # endpoints to connect to, e.g. a router, if the deployment uses one
+    metrics_port: int = 9100  # the /metrics port; 0: any free port
+    max_seconds: float | None = None  # stop after this long (None: at the frame budget)
+    checkpoint_dir: str = "runs/default/checkpoints"  # where checkpoints are written and resumed from
+    checkpoint_seconds: float = 120.0  # seconds between checkpoints (Sample Factory's default)
+    keep_checkpoints: int = 3  # the newest this many are kept
     broadcast_every: int = 4  # updates between weight broadcasts
     inbox_size: int = 16  # rollouts waiting to be learned from; beyond this the oldest is dropped. Small, so
     # that what is learned from stays within max_policy_lag versions of the current weights
     rollouts_per_update: int = 2  # rollouts concatenated into one update when available
-    max_seconds: float | None = None  # stop after this long (None: at the frame budget)
 
     def __post_init__(self) -> None:
-        wire.check_name("learner.run", self.run)
+        super().__post_init__()
         for name in ("checkpoint_seconds", "broadcast_every", "inbox_size", "rollouts_per_update", "keep_checkpoints"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"learner service {name} must be > 0, got {getattr(self, name)}")
 
 
-@dataclass
-class _Inbox:
-    """Raw rollout payloads handed over from Zenoh's thread; bounded, dropping the oldest."""
+class LearnerService(Service):
+    name = "learner"
+    config: LearnerServiceConfig
+    metrics: LearnerMetrics
 
-    size: int
-    items: collections.deque = field(default_factory=collections.deque)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-    ready: threading.Event = field(default_factory=threading.Event)
-    overflow: int = 0
-
-    def put(self, payload: bytes) -> None:
-        with self.lock:
-            if len(self.items) >= self.size:
-                self.items.popleft()
-                self.overflow += 1
-            self.items.append(payload)
-            self.ready.set()
-
-    def take(self, n: int, timeout: float) -> list[bytes]:
-        self.ready.wait(timeout)
-        with self.lock:
-            out = [self.items.popleft() for _ in range(min(n, len(self.items)))]
-            if not self.items:
-                self.ready.clear()
-            return out
-
-
-class LearnerService:
     def __init__(self, experiment: ExperimentConfig, config: LearnerServiceConfig = LearnerServiceConfig()) -> None:
+        super().__init__(config, LearnerMetrics())
         self.experiment = experiment
-        self.config = config
         self.keys = wire.Keys(config.run)
-        self.metrics = Metrics("learner")
-        self.drops = wire.DropCounter(log, self.metrics.count_drop)
         self.model_config = model_config(experiment)
         self.model = make_model(experiment)
         self.learner = Learner(self.model, experiment.learner)
-        self.inbox = _Inbox(config.inbox_size)
+        self.checkpoints = CheckpointDir(config.checkpoint_dir, config.keep_checkpoints)
+        self.inbox = wire.Inbox(config.inbox_size)
+        self.evaluations = wire.Inbox(64)  # evaluation reports, one per split, logged on the learner's thread
         self.alive: set[str] = set()
-        self.stopping = threading.Event()
         self._alive_lock = threading.Lock()
         self._weights = b""
         self._config_bytes = wire.encode_config(experiment)
@@ -104,35 +79,17 @@ class LearnerService:
 
     # -- state ---------------------------------------------------------------------------
     def _resume(self) -> None:
-        found = load_latest(self.config.checkpoint_dir)
+        found = self.checkpoints.latest(resumable=True)
         if found is None:
-            log.info("no checkpoint in %s: starting at version 0", self.config.checkpoint_dir)
+            self.log.info("no checkpoint in %s: starting at version 0", self.config.checkpoint_dir)
             return
-        state, path = found
-        self.model.load_state_dict(state["model"])
-        if self.learner.optimizer is not None:
-            self.learner.optimizer.load_state_dict(state["optimizer"])
-        self.learner.version, self.learner.frames, self.learner.updates = (
-            int(state["version"]),
-            int(state["frames"]),
-            int(state["updates"]),
-        )
-        torch.set_rng_state(state["torch_rng"])
-        log.info("resumed from %s: version %d, %d frames", path, self.learner.version, self.learner.frames)
+        checkpoint, path = found
+        self.learner.restore(checkpoint)
+        self.log.info("resumed from %s: version %d, %d frames", path, self.learner.version, self.learner.frames)
 
     def checkpoint(self) -> None:
-        opt = self.learner.optimizer
-        state = {
-            "model": self.model.state_dict(),
-            "optimizer": opt.state_dict() if opt else {},
-            "version": self.learner.version,
-            "frames": self.learner.frames,
-            "updates": self.learner.updates,
-            "torch_rng": torch.get_rng_state(),
-            "config": to_dict(self.experiment),
-        }
-        path = save_checkpoint(self.config.checkpoint_dir, state, self.config.keep_checkpoints)
-        log.info("checkpoint %s", path)
+        path = self.checkpoints.save(self.learner.checkpoint(to_dict(self.experiment)))
+        self.log.info("checkpoint %s", path)
 
     def _encode_weights(self) -> bytes:
         self._weights = wire.encode_weights(
@@ -142,9 +99,6 @@ class LearnerService:
         return self._weights
 
     # -- Zenoh callbacks (Zenoh's threads: no blocking, no Zenoh calls) -----------------------
-    def _on_rollout(self, sample: zenoh.Sample) -> None:
-        self.inbox.put(sample.payload.to_bytes())
-
     def _on_weights_query(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, self._weights)
 
@@ -197,48 +151,43 @@ class LearnerService:
             self.metrics.entropy.set(stats.entropy)
             self.metrics.learning_rate.set(stats.learning_rate)
 
-    def run(self) -> int:
-        cfg = self.config
-        torch.set_num_threads(1)  # small networks: one thread is fastest and leaves the cores to actors
-        port = self.metrics.serve(cfg.metrics_port, cfg.metrics_address)
-        session = wire.open_session(cfg.listen, cfg.connect, cfg.zenoh_config, self.stopping)
-        if session is None:
-            return 0  # asked to stop before a client-mode session could open
-        log.info(
-            "learner of run %r on %s, metrics on http://%s:%d/metrics",
-            cfg.run,
-            ", ".join(cfg.listen),
-            cfg.metrics_address,
-            port,
-        )
-        try:
-            publisher = wire.declare_publisher(session, self.keys.weights)
-            self._encode_weights()
-            # Held until the session closes: a declaration whose handle is dropped may be undeclared.
-            declared = [
-                session.declare_subscriber(self.keys.rollouts_wildcard, self._on_rollout),
-                session.declare_queryable(self.keys.weights_query, self._on_weights_query),
-                session.declare_queryable(self.keys.config_query, self._on_config_query),
-                session.liveliness().declare_subscriber(
-                    self.keys.actor_alive_wildcard, self._on_liveliness, history=True
-                ),
-            ]
-            publisher.put(self._weights)
-            self._loop(publisher)
-            del declared
-        finally:
-            self.checkpoint()
-            session.close()
-        return 0
+    def _read_evaluations(self) -> None:
+        """The evaluator's reports: the latest as gauges, and a log line for the headline split."""
+        for payload in self.evaluations.take(self.evaluations.size, timeout=0):
+            try:
+                message = wire.decode_evaluation(payload)
+                self.metrics.report_evaluation(message.version, message.split, message.results)
+            except (wire.WireError, KeyError, TypeError) as e:  # decodes, but is not a summary per mode
+                error = e if isinstance(e, wire.WireError) else wire.WireError("bad_field", f"evaluation: {e!r}")
+                self.drops.drop(wire.EVALUATION, error)
+                continue
+            if message.split == HEADLINE and "done" in message.results:
+                overall = message.results["done"]["overall"]
+                figures = ", ".join(MEASURES[n].text(v) for n, v in overall.items() if n in MEASURES)
+                self.log.info("evaluation of version %d, %s: %s", message.version, message.split, figures)
 
-    def _loop(self, publisher) -> None:
+    def describe(self, session: zenoh.Session) -> str:
         cfg = self.config
-        start = last_checkpoint = last_rate = time.monotonic()
-        frames_at_rate, overflow_seen, since_broadcast = self.learner.frames, 0, 0
-        budget = self.experiment.learner.total_frames
-        while not self.stopping.is_set() and self.learner.frames < budget:
-            if cfg.max_seconds is not None and time.monotonic() - start >= cfg.max_seconds:
-                break
+        return f"learner of run {cfg.run!r} on {cfg.shown(cfg.endpoints()[0])}"
+
+    def work(self, session: zenoh.Session) -> None:
+        torch.set_num_threads(1)  # small networks: one thread is fastest and leaves the cores to actors
+        publisher = wire.declare_publisher(session, self.keys.weights)
+        self._encode_weights()
+        # Held until the session closes: a declaration whose handle is dropped may be undeclared.
+        self._declared = [
+            session.declare_subscriber(self.keys.rollouts_wildcard, self.inbox.put),
+            session.declare_subscriber(self.keys.evaluation, self.evaluations.put),
+            session.declare_queryable(self.keys.weights_query, self._on_weights_query),
+            session.declare_queryable(self.keys.config_query, self._on_config_query),
+            session.liveliness().declare_subscriber(self.keys.actor_alive_wildcard, self._on_liveliness, history=True),
+        ]
+        publisher.put(self._weights)
+        cfg = self.config
+        deadline, meter = self.deadline(), RateMeter(self.learner.frames)
+        last_checkpoint = time.monotonic()
+        overflow_seen, since_broadcast = 0, 0
+        while self.keep_going(deadline) and self.learner.frames < self.experiment.learner.total_frames:
             rollouts = self._decode(self.inbox.take(cfg.rollouts_per_update, timeout=0.2))
             if self.inbox.overflow > overflow_seen:
                 self.metrics.rollouts_dropped.labels("queue_full").inc(self.inbox.overflow - overflow_seen)
@@ -250,22 +199,18 @@ class LearnerService:
             if since_broadcast >= cfg.broadcast_every:
                 publisher.put(self._encode_weights())
                 since_broadcast = 0
-            now = time.monotonic()
-            if now - last_rate >= 5.0:
-                self.metrics.fps.set((self.learner.frames - frames_at_rate) / (now - last_rate))
-                frames_at_rate, last_rate = self.learner.frames, now
-                log.info(
+            self._read_evaluations()
+            rate = meter.rate(self.learner.frames)
+            if rate is not None:
+                self.metrics.fps.set(rate)
+                self.log.info(
                     "version %d, %d frames, %d actors alive", self.learner.version, self.learner.frames, len(self.alive)
                 )
-            if now - last_checkpoint >= cfg.checkpoint_seconds:
+            if time.monotonic() - last_checkpoint >= cfg.checkpoint_seconds:
                 self.checkpoint()
-                last_checkpoint = now
+                last_checkpoint = time.monotonic()
         publisher.put(self._encode_weights())
 
-    def stop(self, *_: object) -> None:
-        """SIGTERM/SIGINT: finish the current update, checkpoint, close, exit 0."""
-        self.stopping.set()
-
-
-def serve(experiment: ExperimentConfig, config: LearnerServiceConfig) -> int:
-    return serve_until_signal(LearnerService(experiment, config))
+    def finish(self) -> None:
+        """SIGTERM/SIGINT, the budget or the deadline: the last checkpoint before the session closes."""
+        self.checkpoint()

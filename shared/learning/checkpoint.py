@@ -1,66 +1,135 @@
-"""Learner checkpoints: written atomically, the newest valid one resumed, corrupt ones skipped.
+"""The one checkpoint format: what the learner service and `ctxnav train` write, what the evaluator's
+best weights are, and what `ctxnav eval`, the evaluator and the learner's resume read.
 
-A checkpoint holds the model and optimiser state, the weights version, frame and update counts,
-torch's RNG state and the run config as plain data. Files are named by version so their order is
-their age; saving writes a temporary file and renames it, so a killed learner leaves either the
-old set or the old set plus one complete new file. Loading uses `torch.load(weights_only=True)`:
-tensors and plain containers only, nothing executable.
+A checkpoint file is a `torch.save`d dict: `format` ("ctxnav-checkpoint") and `format_version`
+(`FORMAT_VERSION`), the run config as plain data, the model's weights, the weights version and the
+frames and updates learned. A *resumable* checkpoint (the learner's) also holds the optimiser and
+torch's RNG state; a weights-only one (the evaluator's `best.pt`) holds neither, and may say what
+chose it (`validation_spl`). `Learner.checkpoint()` and `Learner.restore()` turn a learner into
+one and back. Files are written atomically (`ctxnav.storage.atomic_write`) and read with
+`torch.load(weights_only=True)`: tensors and plain containers only, nothing executable. Anything
+else (a bare state dict, another format version, a truncated file) is a `CheckpointError` that
+says what the file is.
+
+In a folder (`CheckpointDir`) files are named by version, so their order is their age; the
+newest that reads is the one to resume from, and corrupt ones are reported and skipped.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import os
-import tempfile
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
+from ctxnav.storage import atomic_write
+
 log = logging.getLogger(__name__)
 
+FORMAT = "ctxnav-checkpoint"
+FORMAT_VERSION = 1
 PATTERN = "checkpoint-*.pt"
-REQUIRED = ("model", "optimizer", "version", "frames", "updates", "torch_rng", "config")
 
 
-def checkpoint_path(directory: Path, version: int) -> Path:
-    return Path(directory) / f"checkpoint-{version:010d}.pt"
+class CheckpointError(ValueError):
+    """A file that is not a checkpoint this version of ctxnav can read (the message says why)."""
 
 
-def save_atomically(state: dict, path: Path) -> Path:
-    """torch.save to a temporary file beside `path`, fsync, rename: a reader (or a restart after a
-    kill) sees the old file or the complete new one, never half of one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+@dataclass
+class Checkpoint:
+    config: dict  # the run's ExperimentConfig as plain data (ctxnav.config.to_dict)
+    model: dict[str, torch.Tensor]  # model.state_dict()
+    version: int  # weights version: applied updates so far
+    frames: int  # environment frames learned from
+    updates: int = 0
+    optimizer: dict | None = None  # the optimiser's state_dict ({} for a model without parameters)
+    torch_rng: torch.Tensor | None = None  # torch.get_rng_state() when saved
+    validation_spl: float | None = None  # best.pt: the validation SPL that chose these weights
+
+    @property
+    def resumable(self) -> bool:
+        """Whether training can go on from it (a weights-only checkpoint can only be evaluated)."""
+        return self.optimizer is not None and self.torch_rng is not None
+
+
+def write_checkpoint(path: str | Path, checkpoint: Checkpoint) -> Path:
+    """Write `checkpoint` to `path` atomically."""
+    state = {"format": FORMAT, "format_version": FORMAT_VERSION, **dataclasses.asdict(checkpoint)}
+    return atomic_write(path, lambda f: torch.save(state, f))
+
+
+def read_checkpoint(path: str | Path) -> Checkpoint:
+    """The checkpoint at `path`; CheckpointError if it is anything else or does not load."""
+    path = Path(path)
     try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated zip, not a torch file at all, a pickle with code in it...
+        raise CheckpointError(f"{path} does not load as a checkpoint: {type(e).__name__}: {e}") from e
+    return _from_state(path, state)
 
 
-def save_checkpoint(directory: str | Path, state: dict, keep: int = 3) -> Path:
-    """Write `state` (with at least the REQUIRED keys) atomically; keep the newest `keep` files."""
-    directory = Path(directory)
-    path = save_atomically(state, checkpoint_path(directory, int(state["version"])))
-    for old in sorted(directory.glob(PATTERN))[:-keep]:
-        old.unlink(missing_ok=True)
-    return path
+def _from_state(path: Path, state: Any) -> Checkpoint:
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        what = "a bare state dict" if isinstance(state, dict) and "format" not in state else f"a {type(state).__name__}"
+        raise CheckpointError(f"{path} is not a ctxnav checkpoint (no format {FORMAT!r}: {what})")
+    version = state.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path} is a ctxnav checkpoint of format version {version!r}; this ctxnav reads version {FORMAT_VERSION}"
+        )
+    names = {f.name for f in dataclasses.fields(Checkpoint)}
+    required = {f.name for f in dataclasses.fields(Checkpoint) if f.default is dataclasses.MISSING}
+    missing = sorted(required - set(state))
+    if missing:
+        raise CheckpointError(f"{path} is an incomplete checkpoint: missing {', '.join(missing)}")
+    checkpoint = Checkpoint(**{k: v for k, v in state.items() if k in names})
+    for name, kind in (("config", dict), ("model", dict), ("version", int), ("frames", int), ("updates", int)):
+        if not isinstance(getattr(checkpoint, name), kind):
+            raise CheckpointError(f"{path}: {name} must be a {kind.__name__}, got {type(getattr(checkpoint, name))}")
+    return checkpoint
 
 
-def load_latest(directory: str | Path) -> tuple[dict, Path] | None:
-    """The newest checkpoint that loads and has every required key; corrupt ones are reported."""
-    for path in sorted(Path(directory).glob(PATTERN), reverse=True):
-        try:
-            state = torch.load(path, map_location="cpu", weights_only=True)
-            missing = [k for k in REQUIRED if k not in state]
-            if missing:
-                raise ValueError(f"missing {', '.join(missing)}")
-            return state, path
-        except Exception as e:  # any unreadable file is skipped, whatever the reason
-            log.error("skipping corrupt checkpoint %s: %s: %s", path, type(e).__name__, e)
-    return None
+class CheckpointDir:
+    """A folder of checkpoints named by version, the newest `keep` kept."""
+
+    def __init__(self, directory: str | Path, keep: int = 3) -> None:
+        self.directory = Path(directory)
+        self.keep = keep
+
+    def path(self, version: int) -> Path:
+        return self.directory / f"checkpoint-{version:010d}.pt"
+
+    def save(self, checkpoint: Checkpoint) -> Path:
+        path = write_checkpoint(self.path(checkpoint.version), checkpoint)
+        for old in sorted(self.directory.glob(PATTERN))[: -self.keep]:
+            old.unlink(missing_ok=True)
+        return path
+
+    def latest(self, resumable: bool = False) -> tuple[Checkpoint, Path] | None:
+        """The newest checkpoint that reads (and, with `resumable`, can be resumed); the others are
+        reported and skipped."""
+        for path in sorted(self.directory.glob(PATTERN), reverse=True):
+            try:
+                checkpoint = read_checkpoint(path)
+                if resumable and not checkpoint.resumable:
+                    raise CheckpointError(f"{path} holds weights only (no optimiser state): it cannot be resumed")
+                return checkpoint, path
+            except CheckpointError as e:
+                log.error("skipping corrupt checkpoint %s: %s", path, e)
+        return None
+
+
+def find_checkpoint(path: str | Path) -> Checkpoint:
+    """A checkpoint file, or the newest in a folder of them (a run's checkpoints/); CheckpointError if none."""
+    path = Path(path)
+    if path.is_dir():
+        found = CheckpointDir(path).latest()
+        if found is None:
+            raise CheckpointError(f"no readable checkpoint ({PATTERN}) in {path}")
+        return found[0]
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {path}")
+    return read_checkpoint(path)

@@ -7,12 +7,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ctxnav.learning.rollout import Rollout
-from ctxnav.learning.vec_env import EpisodeStats, VecSearch
-
-
-def to_tensors(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(v) for k, v in obs.items()}
+from ctxnav.learning.rollout import EpisodeStats, Rollout
+from ctxnav.learning.vec_env import VecSearch
+from ctxnav.models.policies import to_tensors
 
 
 class RolloutCollector:

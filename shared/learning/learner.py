@@ -1,7 +1,9 @@
 """The learner core: one actor-critic update per batch of rollouts, V-trace corrected.
 
-Used unchanged by `ctxnav train --local` and by the distributed learner service. Defaults are
-the public code's A3C settings unless marked as our measured choice (docs/learning.md).
+Used unchanged by `ctxnav train` and by the distributed learner service, which both save and
+resume it through `Learner.checkpoint()` / `Learner.restore()` (the one checkpoint format,
+`ctxnav.learning.checkpoint`). Defaults are the public code's A3C settings unless marked as our
+measured choice (docs/learning.md).
 """
 
 from __future__ import annotations
@@ -13,9 +15,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from ctxnav.learning.collect import to_tensors
+from ctxnav.learning.checkpoint import Checkpoint, CheckpointError
 from ctxnav.learning.rollout import Rollout
 from ctxnav.learning.vtrace import vtrace
+from ctxnav.models.policies import to_tensors
 
 log = logging.getLogger(__name__)
 
@@ -27,13 +30,13 @@ class LearnerConfig:
     entropy_coef: float = 0.01  # entropy bonus (public code)
     value_coef: float = 0.5  # times 0.5 * (R - V)^2, i.e. 0.25 (R - V)^2 as the public code
     max_grad_norm: float = 40.0  # gradient-norm clipping (public code)
-    learning_rate: float = 7e-4  # RMSProp (paper V-B, public code)
-    rmsprop_alpha: float = 0.99  # public code
+    learning_rate: float = 7e-4  # RMSProp learning rate (paper V-B, public code)
+    rmsprop_alpha: float = 0.99  # RMSProp smoothing constant (public code)
     rmsprop_eps: float = 1e-5  # measured choice (docs/learning.md); the public code's 0.1 barely learns here
     total_frames: int = 25_000_000  # frame budget over which the learning rate decays linearly to 0
     reward_clip: float | None = None  # clip rewards to [-c, c] before the update (public code: 1.0)
     rho_bar: float = 1.0  # V-trace truncation of importance weights (IMPALA)
-    c_bar: float = 1.0
+    c_bar: float = 1.0  # V-trace truncation of the trace coefficients (IMPALA)
     max_policy_lag: int = 20  # rollouts more versions behind than this are dropped, not learned from
 
     def __post_init__(self) -> None:
@@ -87,6 +90,28 @@ class Learner:
         self.updates = 0
         self.skipped_updates = 0
         self.dropped_rollouts = 0
+
+    def checkpoint(self, config: dict) -> Checkpoint:
+        """Everything needed to go on training from here; `config` is the run's config as plain data."""
+        return Checkpoint(
+            config=config,
+            model=self.model.state_dict(),
+            version=self.version,
+            frames=self.frames,
+            updates=self.updates,
+            optimizer=self.optimizer.state_dict() if self.optimizer is not None else {},
+            torch_rng=torch.get_rng_state(),
+        )
+
+    def restore(self, checkpoint: Checkpoint) -> None:
+        """Go on from `checkpoint`: weights, optimiser, counts and torch's RNG as they were saved."""
+        if not checkpoint.resumable:
+            raise CheckpointError("a weights-only checkpoint (no optimiser state) cannot be resumed")
+        self.model.load_state_dict(checkpoint.model)
+        if self.optimizer is not None:
+            self.optimizer.load_state_dict(checkpoint.optimizer)
+        self.version, self.frames, self.updates = checkpoint.version, checkpoint.frames, checkpoint.updates
+        torch.set_rng_state(checkpoint.torch_rng)
 
     def learning_rate(self) -> float:
         return self.config.learning_rate * max(0.0, 1.0 - self.frames / self.config.total_frames)

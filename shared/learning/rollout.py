@@ -63,6 +63,20 @@ class Rollout:
                 raise ValueError(f"rollout.observations[{name!r}] has non-finite values")
 
 
+@dataclass
+class EpisodeStats:
+    """One finished episode, as actors report it with their rollouts and evaluations summarise it."""
+
+    scene: str
+    room_type: str
+    target: str
+    outcome: str  # ctxnav.world.task.SUCCESS, DONE_FAILURE or LOST_FAILURE
+    steps: int
+    shortest: int  # shortest path from the start, in actions (counting the final Done)
+    spl: float
+    total_reward: float
+
+
 def concatenate(rollouts: list[Rollout]) -> Rollout:
     """Several rollouts of the same length side by side (along B); the oldest version counts."""
     if len(rollouts) == 1:

@@ -9,26 +9,14 @@ array look-ups plus K grid builds (about 10 us each).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from ctxnav.context.grid import GridConfig, GridStack, build_grid, target_similarity
+from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.models.policies import FEATURES, GRID, TARGET, TARGET_ID, ModelSpec
 from ctxnav.perception.detector import Detector, GroundTruthDetector
 from ctxnav.world.task import SearchEpisode
-
-
-@dataclass
-class EpisodeStats:
-    scene: str
-    room_type: str
-    target: str
-    outcome: str
-    steps: int
-    shortest: int
-    spl: float
-    total_reward: float
 
 
 class VecSearch:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -64,7 +65,7 @@ def model_spec(name: str) -> ModelSpec:
 class ModelConfig:
     """A policy by name plus the sizes its inputs come in."""
 
-    name: str = "ours_grid"
+    name: str = "ours_grid"  # the policy: random, baseline, ours, ours_grid, ours_no_context or ours_lstm
     feature_dim: int = 1280  # CNN feature size per frame (EfficientNet-Lite0; ResNet-50 would be 2048)
     embedding_dim: int = 300  # target word-embedding size (Baseline only)
     hidden: int = 512  # joint embedding width (public code)
@@ -183,6 +184,11 @@ class RandomPolicy(nn.Module):
     def forward(self, inputs: dict[str, torch.Tensor], state=None, starts=None):
         t, b = inputs[TARGET_ID].shape
         return torch.zeros(t, b, NUM_ACTIONS), torch.zeros(t, b), None
+
+
+def to_tensors(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    """Observation arrays (a rollout's, a VecSearch's) as the model's input tensors, sharing memory."""
+    return {k: torch.from_numpy(v) for k, v in obs.items()}
 
 
 def example_inputs(

@@ -20,13 +20,22 @@ from ctxnav.world.boxes import BOX_COLUMNS
 
 CACHE_FORMAT = 1
 
-__all__ = ["CACHE_FORMAT", "CacheError", "cache_path", "default_cache_dir", "load", "save"]
+__all__ = ["CACHE_FORMAT", "CacheError", "cache_path", "default_cache_dir", "load", "resolve_cache_dir", "save"]
+NO_CACHE = "none"  # the value of a cache-dir flag or setting that turns the disk cache off
 
 
 def default_cache_dir() -> Path:
     """`$CTXNAV_CACHE`, else `~/.cache/ctxnav`."""
     env = os.environ.get("CTXNAV_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "ctxnav"
+
+
+def resolve_cache_dir(value: str | None) -> str | None:
+    """A cache-dir setting as the world uses it: "none" (any case) turns the disk cache off (None);
+    unset (None or "") means this host's `default_cache_dir()`; anything else is the folder."""
+    if not value:
+        return str(default_cache_dir())
+    return None if value.lower() == NO_CACHE else value
 
 
 def _key(meta: dict) -> dict:

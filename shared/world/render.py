@@ -23,8 +23,8 @@ WALL_THICKNESS = 0.05  # metres, outside the room's interior
 class RenderConfig:
     """Camera and image settings. Defaults follow the paper (400x300 frames) and AI2-THOR's agent."""
 
-    width: int = 400  # pixels
-    height: int = 300  # pixels
+    width: int = 400  # render width in pixels
+    height: int = 300  # render height in pixels
     vertical_fov: float = 90.0  # degrees; AI2-THOR's default field of view (vertical, as Unity measures it)
     camera_height: float = 1.5  # metres above the floor
     near: float = 0.05  # metres, clipping plane

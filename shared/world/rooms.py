@@ -80,7 +80,7 @@ class Splits:
     used (10 in the paper), 20-24 are validation and 25-29 the 5 unseen test scenes.
     """
 
-    train_scenes: int = 10
+    train_scenes: int = 10  # train scenes used per room type (the first of the train pool)
     train_pool: tuple[int, int] = (0, 20)
     validation: tuple[int, int] = (20, 25)
     test: tuple[int, int] = (25, 30)

@@ -1,5 +1,9 @@
-"""The run configuration shared by local training, the actors, the learner and the evaluator,
-and the pieces built from it (scenes, embeddings, CNN features, the model, episode slots)."""
+"""The composition root: the run configuration (what to train on and with what) and the one place
+that builds its pieces from it: scenes, embeddings, CNN features, the model, the episode sampler,
+the episode slots and, put together, the acting agent that the actor service, `ctxnav train` and
+the throughput benchmark run. Everything below this module (world, context, models, learning)
+knows nothing of the others' configs; everything above it (evaluation, training, the wire, the
+services) starts from an `ExperimentConfig`."""
 
 from __future__ import annotations
 
@@ -11,12 +15,13 @@ from torch import nn
 
 from ctxnav.context.embeddings import EmbeddingConfig, load_embedding
 from ctxnav.context.grid import GridConfig
+from ctxnav.learning.collect import RolloutCollector
 from ctxnav.learning.learner import LearnerConfig
 from ctxnav.learning.vec_env import VecSearch
 from ctxnav.models.features import BACKBONES, FeatureConfig, FeatureExtractor, scene_features
 from ctxnav.models.policies import ModelConfig, build_model
 from ctxnav.progress import Progress
-from ctxnav.world.cache import default_cache_dir
+from ctxnav.world.cache import resolve_cache_dir
 from ctxnav.world.classes import ROOM_TYPES, check_room_type, get_class
 from ctxnav.world.rooms import Splits
 from ctxnav.world.scene import Scene, WorldConfig
@@ -27,7 +32,7 @@ from ctxnav.world.task import EpisodeSampler, TaskConfig
 class ExperimentConfig:
     """What to train on and with what. Every part is a documented config of its own."""
 
-    room_types: tuple[str, ...] = ROOM_TYPES
+    room_types: tuple[str, ...] = ROOM_TYPES  # room types trained on
     scene_indices: tuple[int, ...] | None = None  # None: the train split of `splits`
     targets: str | tuple[str, ...] = "known"  # "known"/"unseen" (paper lists) or explicit class names
     splits: Splits = field(default_factory=Splits)
@@ -39,7 +44,7 @@ class ExperimentConfig:
     embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
     num_envs: int = 16  # episode slots stepped together per actor (batched inference)
-    seed: int = 0
+    seed: int = 0  # seeds the model's initial weights, the episodes and the action sampling
 
     def __post_init__(self) -> None:
         for room in self.room_types:
@@ -67,8 +72,7 @@ class ExperimentConfig:
 def with_local_cache(config: ExperimentConfig, cache_dir: str | None = None) -> ExperimentConfig:
     """The run config with this host's scene cache: a config from another host names that host's
     folder. None: `default_cache_dir()` here; "none": no disk cache."""
-    cache = cache_dir or str(default_cache_dir())
-    return replace(config, world=replace(config.world, cache_dir=None if cache.lower() == "none" else cache))
+    return replace(config, world=replace(config.world, cache_dir=resolve_cache_dir(cache_dir)))
 
 
 @dataclass
@@ -137,3 +141,28 @@ def make_sampler(
     return EpisodeSampler(
         scenes, targets if targets is not None else config.target_lists(), task or config.task, seed=config.seed
     )
+
+
+@dataclass
+class ActingAgent:
+    """What acts in a run: the train scenes, their model inputs, the model, episode slots fed by the
+    sampler, and the collector that cuts their steps into rollouts."""
+
+    scenes: list[Scene]
+    inputs: AgentInputs
+    model: nn.Module
+    sampler: EpisodeSampler
+    vec: VecSearch
+    collector: RolloutCollector
+
+
+def build_agent(config: ExperimentConfig) -> ActingAgent:
+    """The acting agent of `config` on its train scenes: `config.num_envs` slots, seeded by `config.seed`
+    (an actor passes its own seed and slot count in the config)."""
+    scenes = build_scenes(config)
+    inputs = load_inputs(config, scenes)
+    model = make_model(config, inputs)
+    sampler = make_sampler(config, scenes)
+    vec = make_vec(config, inputs, sampler.sample, config.num_envs)
+    collector = RolloutCollector(vec, model, config.learner.rollout_length, seed=config.seed)
+    return ActingAgent(scenes, inputs, model, sampler, vec, collector)

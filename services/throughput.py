@@ -2,50 +2,41 @@
 cost of each stage per frame, and the memory of an actor process.
 
 The cluster runs as real processes on Zenoh over loopback (learner + N actors, evaluator idle:
-not started), `ours_grid` on two kitchen train scenes at the default 400x300 with warm caches.
+not started), started from their configs as the launcher starts them, `ours_grid` on two kitchen
+train scenes at the default 400x300 with warm caches. The stages run the actors' own acting
+agent (`ctxnav.experiment.build_agent`) in one process.
 """
 
 from __future__ import annotations
 
 import os
 import queue
-import socket
-import subprocess
-import sys
 import tempfile
 import time
-import urllib.request
 
 import numpy as np
 import torch
-from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
 from ctxnav.context.grid import GridConfig
-from ctxnav.learning.collect import RolloutCollector
-from ctxnav.learning.experiment import ExperimentConfig, build_scenes, load_inputs, make_model, make_sampler, make_vec
+from ctxnav.experiment import ExperimentConfig, build_agent
 from ctxnav.learning.learner import Learner
 from ctxnav.learning.rollout import concatenate
+from ctxnav.models.policies import ModelConfig
+from ctxnav.services.actor.service import ActorServiceConfig
+from ctxnav.services.learner.service import LearnerServiceConfig
+from ctxnav.services.processes import free_port, scrape, start_service
 from ctxnav.world.cache import default_cache_dir
 from ctxnav.world.precompute import precompute
 from ctxnav.world.scene import WorldConfig
 
-EXPERIMENT = ["--rooms", "kitchen", "--indices", "0-1", "--targets", "Microwave,CoffeeMachine", "--model", "ours_grid"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _frames(port: int) -> float:
-    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=2).read().decode()
-    for family in text_string_to_metric_families(text):
-        for s in family.samples:
-            if s.name == "ctxnav_env_frames_total":
-                return s.value
-    return 0.0
+EXPERIMENT = ExperimentConfig(
+    room_types=("kitchen",),
+    scene_indices=(0, 1),
+    targets=("Microwave", "CoffeeMachine"),
+    model=ModelConfig(name="ours_grid"),
+    world=WorldConfig(cache_dir=str(default_cache_dir())),
+)
 
 
 def _rss_mb(pid: int) -> float:
@@ -58,32 +49,14 @@ def _rss_mb(pid: int) -> float:
 
 def end_to_end(actors: int, seconds: float, warmup: float) -> dict:
     """Learner + `actors` actor processes; frames/s the learner learned from, after warm-up."""
-    zport, lport = _free_port(), _free_port()
+    zport, lport = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     with tempfile.TemporaryDirectory() as tmp:
-        py = [sys.executable, "-m"]
-        procs = [
-            subprocess.Popen(
-                [
-                    *py,
-                    "ctxnav.services.learner",
-                    "--listen",
-                    endpoint,
-                    "--metrics-port",
-                    str(lport),
-                    "--checkpoint-dir",
-                    tmp,
-                    *EXPERIMENT,
-                ],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-        ]
+        learner = LearnerServiceConfig(listen=(endpoint,), metrics_port=lport, checkpoint_dir=tmp)
+        procs = [start_service("learner", learner, tmp, experiment=EXPERIMENT)]
         procs += [
-            subprocess.Popen(
-                [*py, "ctxnav.services.actor", "--connect", endpoint, "--actor-id", f"bench-{i}"],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
+            start_service(
+                "actor", ActorServiceConfig(connect=(endpoint,), actor_id=f"bench-{i}"), tmp, name=f"actor-{i}"
             )
             for i in range(actors)
         ]
@@ -91,15 +64,15 @@ def end_to_end(actors: int, seconds: float, warmup: float) -> dict:
             deadline = time.monotonic() + 180
             while time.monotonic() < deadline:
                 try:
-                    if _frames(lport) > 0:
+                    if scrape(lport).get("ctxnav_env_frames_total", 0.0) > 0:
                         break
                 except OSError:
                     pass
                 time.sleep(0.5)
             time.sleep(warmup)
-            f0, t0 = _frames(lport), time.monotonic()
+            f0, t0 = scrape(lport).get("ctxnav_env_frames_total", 0.0), time.monotonic()
             time.sleep(seconds)
-            f1, t1 = _frames(lport), time.monotonic()
+            f1, t1 = scrape(lport).get("ctxnav_env_frames_total", 0.0), time.monotonic()
             rss = [_rss_mb(p.pid) for p in procs[1:]]
             learner_rss = _rss_mb(procs[0].pid)
         finally:
@@ -119,17 +92,9 @@ def end_to_end(actors: int, seconds: float, warmup: float) -> dict:
 def stages(rollouts: int = 200) -> dict:
     """Per-frame cost of each stage, in microseconds, measured in one process."""
     torch.set_num_threads(1)
-    exp = ExperimentConfig(
-        room_types=("kitchen",),
-        scene_indices=(0, 1),
-        targets=("Microwave", "CoffeeMachine"),
-        world=WorldConfig(cache_dir=str(default_cache_dir())),
-    )
-    scenes = build_scenes(exp)
-    inputs = load_inputs(exp, scenes)
-    model = make_model(exp, inputs)
-    vec = make_vec(exp, inputs, make_sampler(exp, scenes).sample, exp.num_envs)
-    collector = RolloutCollector(vec, model, exp.learner.rollout_length)
+    exp = EXPERIMENT
+    agent = build_agent(exp)
+    model, vec, collector = agent.model, agent.vec, agent.collector
     t0 = time.perf_counter()
     batch = [collector.collect(0) for _ in range(rollouts)]
     act = time.perf_counter() - t0
@@ -151,7 +116,7 @@ def stages(rollouts: int = 200) -> dict:
     decoded = [wire.decode_rollout(p).rollout for p in payloads]
     decode = time.perf_counter() - t0
     inbox: queue.Queue = queue.Queue()
-    port = _free_port()
+    port = free_port()
     a = wire.open_session(listen=[f"tcp/127.0.0.1:{port}"])
     b = wire.open_session(connect=[f"tcp/127.0.0.1:{port}"])
     try:
@@ -191,8 +156,7 @@ def stages(rollouts: int = 200) -> dict:
 
 
 def run(quick: bool = False) -> dict:
-    world = WorldConfig(cache_dir=str(default_cache_dir()))
-    precompute([("kitchen", 0), ("kitchen", 1)], world, workers=os.cpu_count() or 1)
+    precompute(EXPERIMENT.scene_ids(), EXPERIMENT.world, workers=os.cpu_count() or 1)
     seconds, warmup = (15.0, 10.0) if quick else (40.0, 20.0)
     return {
         "stages": stages(50 if quick else 200),

@@ -9,25 +9,38 @@
 Each split runs a fixed, seeded episode list (`episodes_per_pair` per scene and target: a quick
 size during training, the paper's 250 in full mode) with the paper's 300-step limit, once with
 the Done signal and once without it (Table II). Results are plain data per split, mode and room
-type; `markdown_table` lays them out like the paper's Table I. A few episodes of each run are
-drawn as trajectory maps (Fig. 5) and context-grid heat maps (Fig. 4).
+type, one entry per registered measure (`ctxnav.learning.measures`). A few episodes of each run
+are drawn as trajectory maps (Fig. 5) and context-grid heat maps (Fig. 4).
+
+The reports of an evaluation (what the evaluator service and `ctxnav eval` write): a JSON line per
+evaluation (`results.jsonl`), the paper's Table I and II as markdown naming the evaluated model
+(`table.md`), success and SPL per split over training (`history.png`), and, when choosing weights
+on the validation scenes, the best weights so far (`best.pt`, a weights-only checkpoint).
 """
 
 from __future__ import annotations
 
+import json
+import logging
 import threading
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 from torch import nn
 
-from ctxnav.learning.evaluate import run_episodes, summarize
-from ctxnav.learning.experiment import AgentInputs, ExperimentConfig, build_scenes, load_inputs, make_sampler, make_vec
+from ctxnav.config import to_dict
+from ctxnav.experiment import AgentInputs, ExperimentConfig, build_scenes, load_inputs, make_sampler, make_vec
+from ctxnav.learning.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
+from ctxnav.learning.evaluate import run_episodes
+from ctxnav.learning.measures import MEASURES, summarize
 from ctxnav.learning.plots import Line, curve_image, grid_figure, trajectory_map
 from ctxnav.progress import Progress
+from ctxnav.storage import append_line, write_image, write_text
 from ctxnav.world.scene import Scene
+
+log = logging.getLogger(__name__)
 
 SPLITS = {  # name: (scene split, targets)
     "known_scenes_known_targets": ("train", "known"),
@@ -37,6 +50,7 @@ SPLITS = {  # name: (scene split, targets)
 }
 PAPER_SPLITS = tuple(SPLITS)[:3]  # Table I
 VALIDATION = "validation_scenes_known_targets"
+HEADLINE = "unseen_scenes_known_targets"  # the split that log lines show: generalising is the point
 PAPER_EPISODES = 250  # per (scene, target), paper V-B
 SPLIT_COLOURS = {  # BGR, for the history picture
     "known_scenes_known_targets": (60, 160, 60),
@@ -136,57 +150,103 @@ class EvaluationSuite:
     def _pictures(self, out: Path, name: str, episodes, inputs: AgentInputs) -> None:
         out.mkdir(parents=True, exist_ok=True)
         for k, ep in enumerate(episodes):
-            cv2.imwrite(str(out / f"{name}-{k}-trajectory.png"), trajectory_map(ep))
+            write_image(out / f"{name}-{k}-trajectory.png", trajectory_map(ep))
             if inputs.cosine is not None:
-                cv2.imwrite(str(out / f"{name}-{k}-grid.png"), grid_figure(ep, inputs.cosine))
+                write_image(out / f"{name}-{k}-grid.png", grid_figure(ep, inputs.cosine))
 
 
-def markdown_table(results: dict, method: str = "Ours", mode: str = "done") -> str:
-    """SPL and success (in %) per room type and their average, one row per split (Table I)."""
+def markdown_table(results: dict, method: str, mode: str = "done") -> str:
+    """The paper's Table I layout: per room type and their average, the measures that have a table
+    column (SPL and success, in %), one row per split; `method` names the evaluated model."""
+    columns = [m for m in MEASURES.values() if m.column]
     rooms = sorted({room for split in results.values() for room in split.get(mode, {}).get("rooms", {})})
-    head = (
-        "| Eval. set | Method | "
-        + " | ".join(f"{r} SPL | {r} Success" for r in rooms)
-        + " | Average SPL | Average Success |"
-    )
-    lines = [head, "|" + " --- |" * (2 + 2 * len(rooms) + 2)]
+    head = [f"{r} {m.column}" for r in rooms for m in columns] + [f"Average {m.column}" for m in columns]
+    lines = ["| Eval. set | Method | " + " | ".join(head) + " |", "|" + " --- |" * (2 + len(head))]
     for split, modes in results.items():
         if mode not in modes:
             continue
         per_room = modes[mode]["rooms"]
         cells = []
         for r in rooms:
-            m = per_room.get(r)
-            cells += [f"{100 * m['spl']:.1f}", f"{100 * m['success']:.1f}"] if m else ["-", "-"]
-        spl = np.mean([per_room[r]["spl"] for r in per_room]) if per_room else float("nan")
-        success = np.mean([per_room[r]["success"] for r in per_room]) if per_room else float("nan")
-        lines.append(
-            f"| {split.replace('_', ' ')} | {method} | "
-            + " | ".join(cells)
-            + f" | {100 * spl:.1f} | {100 * success:.1f} |"
-        )
+            cells += [f"{100 * per_room[r][m.name]:.1f}" if r in per_room else "-" for m in columns]
+        for m in columns:  # Average: the mean over room types, as the paper's
+            cells.append(f"{100 * np.mean([v[m.name] for v in per_room.values()]):.1f}" if per_room else "nan")
+        lines.append(f"| {split.replace('_', ' ')} | {method} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def history_image(records: list[dict], title: str) -> np.ndarray:
-    """Success (thick) and SPL (thin) with the Done signal of every split over the frames learned,
-    from the evaluator's results.jsonl records ({"frames", "results"}): how far it generalises as
-    training goes on (the paper reports only the end point, Table I)."""
+    """The measures with a `thickness` (success thick, SPL thin) with the Done signal of every split
+    over the frames learned, from the records of results.jsonl ({"frames", "results"}): how far it
+    generalises as training goes on (the paper reports only the end point, Table I)."""
+    drawn = [m for m in MEASURES.values() if m.thickness]
     points = [
         {"frames": r["frames"]}
         | {
-            f"{split}/{measure}": modes["done"]["overall"][measure]
+            f"{split}/{m.name}": modes["done"]["overall"][m.name]
             for split, modes in r["results"].items()
             if "done" in modes
-            for measure in ("success", "spl")
+            for m in drawn
+            if m.name in modes["done"]["overall"]
         }
         for r in records
     ]
     evaluated = {split for r in records for split in r["results"]}
     lines = tuple(
-        Line(f"{split}/{measure}", f"{split.replace('_', ' ')} {label}", colour, thickness)
+        Line(f"{split}/{m.name}", f"{split.replace('_', ' ')} {m.label}", colour, m.thickness)
         for split, colour in SPLIT_COLOURS.items()
         if split in evaluated
-        for measure, label, thickness in (("success", "success", 2), ("spl", "SPL", 1))
+        for m in drawn
     )
     return curve_image(points, title, lines, x_key="frames", x_unit=(1e6, "million frames"), width=900, height=420)
+
+
+def write_reports(out: Path, version: int, frames: int, results: dict, method: str) -> None:
+    """Add an evaluation of `method`'s weights `version` to results.jsonl, rewrite table.md, and
+    from the second evaluation on draw history.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    record = {"version": version, "frames": frames, "time": time.time(), "method": method, "results": results}
+    append_line(out / "results.jsonl", json.dumps(record))
+    tables = [
+        f"# Evaluation of {method}, weights version {version} ({frames} frames)",
+        "",
+        "## With the Done signal (paper Table I)",
+        "",
+        markdown_table(results, method, mode="done"),
+        "",
+        "## Without the Done signal (paper Table II)",
+        "",
+        markdown_table(results, method, mode="no_done"),
+        "",
+    ]
+    write_text(out / "table.md", "\n".join(tables))
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines() if line.strip()]
+    if len(records) >= 2:  # a curve needs two evaluations
+        write_image(out / "history.png", history_image(records, f"{method}: evaluations up to version {version}"))
+
+
+BEST_FILE = "best.pt"
+
+
+class BestWeights:
+    """The weights with the best validation SPL so far, kept as a weights-only checkpoint that
+    `ctxnav eval --checkpoint` reads. The score survives an evaluator restart (it is in the file)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.score = -1.0
+        if path.exists():
+            try:
+                self.score = float(read_checkpoint(path).validation_spl)
+            except (CheckpointError, TypeError) as e:  # unreadable or unscored: the next evaluation replaces it
+                log.error("ignoring %s: %s: %s", path, type(e).__name__, e)
+
+    def offer(self, score: float, model: nn.Module, experiment: ExperimentConfig, version: int, frames: int) -> bool:
+        """Keep `model` (weights `version`, after `frames`) if `score` beats the best so far; True if it did."""
+        if score <= self.score:
+            return False
+        checkpoint = Checkpoint(to_dict(experiment), model.state_dict(), version, frames, validation_spl=score)
+        write_checkpoint(self.path, checkpoint)
+        self.score = score
+        log.info("version %d is the best on the validation scenes so far (SPL %.3f): %s", version, score, self.path)
+        return True

@@ -1,9 +1,12 @@
-"""`ctxnav train --local`: the learner core with in-process acting, for debugging and small runs.
+"""`ctxnav train`: the learner core with in-process acting, for debugging and small runs (the
+distributed run of the same learner is `ctxnav cluster`).
 
 Acting and learning alternate in one process: collect a rollout with the current weights
 (policy lag 0), update, repeat, until the learner's frame budget is spent or time runs out.
-A status line shows frames, frames/s, episodes, success, SPL and mean episode reward; the same
-figures go to `curve.jsonl` in the run folder as a learning curve.
+A status line shows frames, frames/s, episodes and every registered measure over the recent
+episodes; the same figures go to `curve.jsonl` in the run folder as a learning curve. The final
+weights are a checkpoint in the one format (`<run dir>/checkpoints/`), which `ctxnav eval
+--checkpoint` evaluates like the cluster's.
 """
 
 from __future__ import annotations
@@ -15,25 +18,24 @@ from collections import deque
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import cv2
-import numpy as np
 import torch
 
-from ctxnav.learning.collect import RolloutCollector
-from ctxnav.learning.evaluate import run_episodes, summarize
-from ctxnav.learning.experiment import (
+from ctxnav.config import to_dict
+from ctxnav.experiment import (
     ExperimentConfig,
-    build_scenes,
-    load_inputs,
-    make_model,
+    build_agent,
     make_sampler,
     make_vec,
 )  # fmt: skip
+from ctxnav.learning.checkpoint import CheckpointDir
+from ctxnav.learning.evaluate import run_episodes
 from ctxnav.learning.learner import Learner
+from ctxnav.learning.measures import measure_all, summarize, summary_text
 from ctxnav.learning.plots import curve_image
-from ctxnav.learning.vec_env import EpisodeStats
+from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.progress import Progress
-from ctxnav.world.task import SUCCESS, TaskConfig
+from ctxnav.storage import append_line, write_image, write_json, write_text
+from ctxnav.world.task import TaskConfig
 
 STATS_WINDOW = 200  # recent episodes the progress figures average over
 
@@ -45,16 +47,7 @@ class TrainResult:
     episodes: int
     curve: list[dict]
     final: dict | None  # summary of the final fixed evaluation, if one was run
-
-
-def _window_stats(window: deque[EpisodeStats]) -> dict:
-    if not window:
-        return {"success": 0.0, "spl": 0.0, "reward": 0.0}
-    return {
-        "success": float(np.mean([e.outcome == SUCCESS for e in window])),
-        "spl": float(np.mean([e.spl for e in window])),
-        "reward": float(np.mean([e.total_reward for e in window])),
-    }
+    checkpoint: Path | None  # the final weights, if a run folder was given
 
 
 def train_local(
@@ -68,18 +61,13 @@ def train_local(
     """Train until `config.learner.total_frames` (or `max_seconds`); optionally evaluate at the
     end on `eval_episodes` fixed episodes per (scene, target) with the paper's 300-step limit."""
     torch.set_num_threads(1)  # small networks: one thread is fastest and leaves cores to others
-    scenes = build_scenes(config)
-    sampler = make_sampler(config, scenes)
-    inputs = load_inputs(config, scenes)
-    model = make_model(config, inputs)
+    agent = build_agent(config)
+    model, scenes, inputs = agent.model, agent.scenes, agent.inputs
     learner = Learner(model, config.learner)
-    vec = make_vec(config, inputs, sampler.sample, config.num_envs)
-    collector = RolloutCollector(vec, model, config.learner.rollout_length, seed=config.seed)
     out = Path(run_dir) if run_dir else None
     if out:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(asdict(config), indent=1, default=str))
-    curve_file = open(out / "curve.jsonl", "w") if out else None  # noqa: SIM115 - closed below
+        write_json(out / "config.json", to_dict(config))
+        write_text(out / "curve.jsonl", "")
     window: deque[EpisodeStats] = deque(maxlen=STATS_WINDOW)
     episodes, curve = 0, []
     start = last_log = time.monotonic()
@@ -92,36 +80,31 @@ def train_local(
             "frames": learner.frames,
             "seconds": round(elapsed, 2),
             "fps": learner.frames / elapsed,
-            "episodes": episodes,
-            **_window_stats(window),
+            **(measure_all(window) if window else {}),  # over the last STATS_WINDOW episodes
+            "episodes": episodes,  # finished so far
             **({k: v for k, v in asdict(stats).items() if k != "frames"} if stats else {}),
         }
         curve.append(point)
-        if curve_file:
-            curve_file.write(json.dumps(point) + "\n")
-            curve_file.flush()
+        if out:
+            append_line(out / "curve.jsonl", json.dumps(point))
         eta = (budget - learner.frames) / max(point["fps"], 1e-9)
         stream.write(
             f"frames {learner.frames}/{budget} ({100 * learner.frames / budget:.0f}%)"
-            f" {point['fps']:.0f} fps | episodes {episodes} | success {100 * point['success']:.1f}%"
-            f" spl {point['spl']:.3f} | reward {point['reward']:.2f} | ETA {eta:.0f}s\n"
+            f" {point['fps']:.0f} fps | episodes {episodes} | {summary_text(point) or 'none finished yet'}"
+            f" | ETA {eta:.0f}s\n"
         )
         stream.flush()
 
-    try:
-        while learner.frames < budget and (max_seconds is None or time.monotonic() - start < max_seconds):
-            rollout, finished = collector.collect(learner.version)
-            window.extend(finished)
-            episodes += len(finished)
-            stats = learner.update(rollout) or stats
-            if time.monotonic() - last_log >= log_interval:
-                last_log = time.monotonic()
-                report()
-        if not curve or curve[-1]["frames"] < learner.frames:
-            report()  # the end, however it came
-    finally:
-        if curve_file:
-            curve_file.close()
+    while learner.frames < budget and (max_seconds is None or time.monotonic() - start < max_seconds):
+        rollout, finished = agent.collector.collect(learner.version)
+        window.extend(finished)
+        episodes += len(finished)
+        stats = learner.update(rollout) or stats
+        if time.monotonic() - last_log >= log_interval:
+            last_log = time.monotonic()
+            report()
+    if not curve or curve[-1]["frames"] < learner.frames:
+        report()  # the end, however it came
     final = None
     if eval_episodes:
         eval_task = replace(config.task, max_steps=TaskConfig().max_steps)
@@ -137,10 +120,11 @@ def train_local(
         )
         final = summarize(results)
         if out:
-            (out / "final_eval.json").write_text(json.dumps(final, indent=1))
+            write_json(out / "final_eval.json", final)
+    checkpoint = None
     if out:
-        torch.save(model.state_dict(), out / "model.pt")
+        checkpoint = CheckpointDir(out / "checkpoints").save(learner.checkpoint(to_dict(config)))
         if curve:
             title = f"{config.model.name}: {', '.join(s.name for s in scenes)}"
-            cv2.imwrite(str(out / "curve.png"), curve_image(curve, title))
-    return TrainResult(learner.frames, time.monotonic() - start, episodes, curve, final)
+            write_image(out / "curve.png", curve_image(curve, title))
+    return TrainResult(learner.frames, time.monotonic() - start, episodes, curve, final, checkpoint)

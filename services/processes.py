@@ -1,0 +1,105 @@
+"""Starting service processes from config objects: the one way the cluster launcher, the throughput
+benchmark and the tests start a learner, actors, an evaluator or a router.
+
+A service's config (and, for the learner, the run's ExperimentConfig) is written to a JSON file
+and the process started as `python -m ctxnav.services.<service> --service-config FILE`: the
+child reads back exactly the dataclass the parent built, with no flags in between to drift.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import urllib.request
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from prometheus_client.parser import text_string_to_metric_families
+
+from ctxnav.config import to_dict
+from ctxnav.experiment import ExperimentConfig
+from ctxnav.storage import write_json
+
+SERVICES = ("learner", "actor", "evaluator", "router")
+
+
+def service_command(
+    service: str,
+    config: Any,
+    folder: str | Path,
+    name: str | None = None,
+    experiment: str | Path | ExperimentConfig | None = None,
+) -> list[str]:
+    """The command line that starts `service` with `config`, written to `<folder>/<name>.json`
+    (`name` defaults to the service's). `experiment` (learner only): a config file, or a config to
+    write to `<folder>/experiment.json`."""
+    if service not in SERVICES:
+        raise ValueError(f"unknown service {service!r}; known: {', '.join(SERVICES)}")
+    folder = Path(folder)
+    path = write_json(folder / f"{name or service}.json", to_dict(config))
+    command = [sys.executable, "-m", f"ctxnav.services.{service}", "--service-config", str(path)]
+    if isinstance(experiment, ExperimentConfig):
+        experiment = write_json(folder / "experiment.json", to_dict(experiment))
+    if experiment is not None:
+        command += ["--config", str(experiment)]
+    return command
+
+
+class ServiceProcess(subprocess.Popen):
+    """A started service: a `subprocess.Popen` that knows its name and where its log is."""
+
+    def __init__(
+        self,
+        name: str,
+        command: Sequence[str],
+        log_path: str | Path,
+        env: Mapping[str, str] | None = None,
+        new_session: bool = False,
+        nice: int = 0,
+    ) -> None:
+        self.name = name
+        self.log_path = Path(log_path)
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log_path, "w") as log:  # the child keeps its own copy of the descriptor
+            super().__init__(
+                list(command),
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=dict(env) if env is not None else None,
+                start_new_session=new_session,
+                preexec_fn=(lambda: os.nice(nice)) if nice else None,
+            )
+
+
+def start_service(
+    service: str,
+    config: Any,
+    folder: str | Path,
+    name: str | None = None,
+    experiment: str | Path | ExperimentConfig | None = None,
+    log_path: str | Path | None = None,
+    prefix: Sequence[str] = (),
+    **options: Any,
+) -> ServiceProcess:
+    """Start `service` with `config` (see `service_command`), its output in `log_path` (default
+    `<folder>/<name>.log`). `prefix` goes before the command (e.g. `ip netns exec host-b`);
+    `options` are ServiceProcess's (env, new_session, nice)."""
+    name = name or service
+    command = [*prefix, *service_command(service, config, folder, name, experiment)]
+    return ServiceProcess(name, command, log_path or Path(folder) / f"{name}.log", **options)
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now (for Zenoh endpoints and /metrics)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def scrape(port: int, address: str = "127.0.0.1") -> dict[str, float]:
+    """A service's /metrics as {sample name: value} (of a labelled family, the last sample's)."""
+    text = urllib.request.urlopen(f"http://{address}:{port}/metrics", timeout=2).read().decode()
+    return {s.name: s.value for family in text_string_to_metric_families(text) for s in family.samples}

@@ -1,0 +1,46 @@
+"""Each service's /metrics page shows the metrics it owns, and no other service's as zeros."""
+
+from __future__ import annotations
+
+import urllib.request
+
+from prometheus_client.parser import text_string_to_metric_families
+
+from ctxnav.learning.measures import MEASURES
+from ctxnav.metrics import ActorMetrics, EvaluatorMetrics, LearnerMetrics
+
+EVERY_SERVICE = {"ctxnav_messages_dropped", "ctxnav_weights_version"}
+FRAMES = {"ctxnav_env_frames", "ctxnav_frames_per_second"}
+OWNED = {
+    "actor": EVERY_SERVICE | FRAMES | {"ctxnav_episodes"},
+    "learner": EVERY_SERVICE
+    | FRAMES
+    | {
+        "ctxnav_rollouts_received",
+        "ctxnav_rollouts_dropped",
+        "ctxnav_update_seconds",
+        "ctxnav_loss",
+        "ctxnav_entropy",
+        "ctxnav_learning_rate",
+        "ctxnav_policy_lag",
+        "ctxnav_actors_alive",
+        "ctxnav_run_evaluation",
+        "ctxnav_run_evaluated_version",
+    },
+    "evaluator": EVERY_SERVICE | {f"ctxnav_eval_{name}" for name in MEASURES},
+}
+
+
+def families(port: int) -> set[str]:
+    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+    # (prometheus_client's parser lists a counter's `_created` timestamps as a family of their own)
+    return {f.name for f in text_string_to_metric_families(text) if not f.name.endswith("_created")}
+
+
+def test_each_service_exports_only_its_own_metrics():
+    for service, metrics in (
+        ("actor", ActorMetrics()),
+        ("learner", LearnerMetrics()),
+        ("evaluator", EvaluatorMetrics()),
+    ):
+        assert families(metrics.serve(0)) == OWNED[service], service
