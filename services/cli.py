@@ -69,6 +69,7 @@ EXPERIMENT_FLAGS = (
     Flag("--num-envs", "num_envs"),
     Flag("--max-steps", "task.max_steps", help="training episode step limit (the public code's)"),
     Flag("--embedding", "embedding.name", choices=("spatial", "semantic", "vectors")),
+    Flag("--feature-size", "features.input_size"),
     Flag("--vectors", "embedding.vectors_path"),
     Flag("--gamma", "learner.gamma"),
     Flag("--lr", "learner.learning_rate"),
@@ -80,7 +81,11 @@ EXPERIMENT_FLAGS = (
 )
 
 SPLITS_FLAGS = (Flag("--train-scenes", "train_scenes"),)
-EVAL_FLAGS = (Flag("--episodes", "episodes_per_pair"), Flag("--seed", "seed"))
+EVAL_FLAGS = (
+    Flag("--episodes", "episodes_per_pair"),
+    Flag("--seed", "seed"),
+    Flag("--splits", "splits", parse=str, nargs="+", help="the splits to evaluate"),
+)
 
 
 def _add_world_args(p: argparse.ArgumentParser) -> None:
@@ -272,31 +277,19 @@ def cmd_cluster(args: argparse.Namespace) -> int:
 SERVICES = ("learner", "actor", "evaluator", "router", "cluster")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from ctxnav.evaluation import EvalConfig
-    from ctxnav.services.actor.service import ActorServiceConfig
-    from ctxnav.services.evaluator.service import EvaluatorServiceConfig
-    from ctxnav.services.launcher import ClusterConfig
-    from ctxnav.services.learner.service import LearnerServiceConfig
-    from ctxnav.services.router import RouterConfig
-
-    parser = argparse.ArgumentParser(prog="ctxnav", description=__doc__)
-    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("classes", help="print the object class table")
+def _classes_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="the full table as JSON")
-    p.set_defaults(func=cmd_classes)
 
-    p = sub.add_parser("scene", help="preview a scene (image) and/or summarise it (JSON)")
+
+def _scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--room", required=True, choices=ROOM_TYPES)
     p.add_argument("--index", required=True, type=_scene_index, help="scene index (0-19 train, 20-24 val, 25-29 test)")
     p.add_argument("--image", help="write the preview PNG here")
     p.add_argument("--json", action="store_true", help="print the summary (renders every state once, then cached)")
     _add_world_args(p)
-    p.set_defaults(func=cmd_scene)
 
-    p = sub.add_parser("precompute", help="render scenes' states into the disk cache, in parallel")
+
+def _precompute_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
     p.add_argument("--split", choices=["train", "validation", "test", "all"], default="train")
     p.add_argument("--indices", help="explicit indices, e.g. 0-9 or 3,25 (overrides --split)")
@@ -304,9 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes (default: all CPUs)")
     p.add_argument("--rgb", action="store_true", help="also cache RGB frames (large; see docs/benchmarks.md)")
     _add_world_args(p)
-    p.set_defaults(func=cmd_precompute)
 
-    p = sub.add_parser("bench", help="benchmarks: print a table, optionally write JSON")
+
+def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "suite",
         choices=["world", "learning", "throughput"],
@@ -315,13 +308,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
     p.add_argument("--json", help="write the results as JSON here")
-    p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser(
-        "train",
-        help="train a policy in this one process (acting and learning alternate: for debugging and small runs;"
-        " the distributed run is `ctxnav cluster`)",
-    )
+
+def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--local", action="store_true", help="accepted for older scripts: `ctxnav train` always trains in-process"
     )
@@ -330,42 +319,89 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-interval", type=float, default=10.0, help="seconds between status lines")
     p.add_argument("--run-dir", default="runs/train-local", help="learning curve, config, checkpoint, evaluation")
     _add_experiment_args(p)
-    p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("learner", help="the learner service (python -m ctxnav.services.learner)")
+
+def _learner_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.learner.service import LearnerServiceConfig
+
     add_config_flags(p.add_argument_group("learner service"), LearnerServiceConfig)
     _add_experiment_args(p)
-    p.set_defaults(func=cmd_learner)
 
-    p = sub.add_parser("actor", help="an actor service (python -m ctxnav.services.actor)")
+
+def _actor_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.actor.service import ActorServiceConfig
+
     add_config_flags(p, ActorServiceConfig)
-    p.set_defaults(func=cmd_actor)
 
-    p = sub.add_parser("evaluator", help="the evaluator service (python -m ctxnav.services.evaluator)")
+
+def _evaluator_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.evaluator.service import EvaluatorServiceConfig
+
     add_config_flags(p, EvaluatorServiceConfig, names={"episodes_per_pair": "--episodes"})
-    p.set_defaults(func=cmd_evaluator)
 
-    p = sub.add_parser("router", help="a Zenoh router (zenohd's job) for client-mode services on other networks")
+
+def _router_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.router import RouterConfig
+
     add_config_flags(p, RouterConfig)
-    p.set_defaults(func=cmd_router)
 
-    p = sub.add_parser("eval", help="evaluate a checkpoint offline and print the paper's tables")
+
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.evaluation import EvalConfig
+
     p.add_argument("--checkpoint", required=True, help="a checkpoint file, or a folder of them (its newest)")
     add_path_flags(p, EvalConfig, EVAL_FLAGS)
     p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
     p.add_argument("--out-dir", default="runs/eval", help="results.jsonl, table.md, pictures/")
     p.add_argument("--cache-dir", help="scene cache folder (default: this host's; 'none' disables it)")
-    p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser("cluster", help="the main job: learner, actors and evaluator on this machine")
+
+def _cluster_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.launcher import ClusterConfig
+
     add_config_flags(p.add_argument_group("cluster"), ClusterConfig, file_flag=False)
     _add_experiment_args(p)
-    p.set_defaults(func=cmd_cluster)
+
+
+# name: (help, flags, run). A command's flags are built only when it is the one asked for: the services'
+# flags come from their configs, whose modules import torch and zenoh, which `ctxnav classes` need not wait for.
+COMMANDS = {
+    "classes": ("print the object class table", _classes_args, cmd_classes),
+    "scene": ("preview a scene (image) and/or summarise it (JSON)", _scene_args, cmd_scene),
+    "precompute": ("render scenes' states into the disk cache, in parallel", _precompute_args, cmd_precompute),
+    "bench": ("benchmarks: print a table, optionally write JSON", _bench_args, cmd_bench),
+    "train": (
+        "train a policy in this one process (acting and learning alternate: for debugging and small runs;"
+        " the distributed run is `ctxnav cluster`)",
+        _train_args,
+        cmd_train,
+    ),
+    "learner": ("the learner service (python -m ctxnav.services.learner)", _learner_args, cmd_learner),
+    "actor": ("an actor service (python -m ctxnav.services.actor)", _actor_args, cmd_actor),
+    "evaluator": ("the evaluator service (python -m ctxnav.services.evaluator)", _evaluator_args, cmd_evaluator),
+    "router": ("a Zenoh router (zenohd's job) for client-mode services on other networks", _router_args, cmd_router),
+    "eval": ("evaluate a checkpoint offline and print the paper's tables", _eval_args, cmd_eval),
+    "cluster": ("the main job: learner, actors and evaluator on this machine", _cluster_args, cmd_cluster),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only `command`'s flags are built (all of them when None)."""
+    parser = argparse.ArgumentParser(prog="ctxnav", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (text, add_flags, run) in COMMANDS.items():
+        p = sub.add_parser(name, help=text, description=text)
+        if command is None or command == name:
+            add_flags(p)
+        p.set_defaults(func=run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    command = next((a for a in argv if a in COMMANDS), None)  # the first word that names one; flags come after it
+    parser = build_parser(command)
     args = parser.parse_args(argv)
     # Services report their status lines at INFO; one-shot commands only warnings unless -v.
     quiet = args.command not in SERVICES and not args.verbose

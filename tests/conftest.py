@@ -21,3 +21,11 @@ def bathroom(small_world: WorldConfig) -> Scene:
     scene = Scene("bathroom", 1, small_world)
     scene.ensure_observed()
     return scene
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Under pytest-xdist, the `cluster` tests run one after another on one worker: each starts several
+    processes and binds the cluster's fixed ports, and two at once would fight over both."""
+    for item in items:
+        if item.get_closest_marker("cluster") is not None:
+            item.add_marker(pytest.mark.xdist_group("cluster"))

@@ -83,6 +83,8 @@ def test_anything_else_is_refused_with_what_it_is(tmp_path):
     with pytest.raises(CheckpointError, match="no checkpoint at"):
         find_checkpoint(tmp_path / "missing.pt")
     assert CheckpointDir(tmp_path).latest() is None  # the old-format file is skipped, and reported
+    with pytest.raises(CheckpointError, match="no readable checkpoint"):
+        find_checkpoint(tmp_path)
 
 
 def test_a_folder_keeps_the_newest_and_writes_atomically(tmp_path):

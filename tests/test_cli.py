@@ -77,7 +77,7 @@ def test_precompute_fills_the_cache(tmp_path):
     assert len(list(tmp_path.glob("bathroom_005-*.npz"))) == 1
 
 
-def _train(tmp_path, model, frames):
+def _train(tmp_path, model, frames, *extra):
     run = tmp_path / model
     out = ctxnav(
         "train",
@@ -104,6 +104,7 @@ def _train(tmp_path, model, frames):
         "3",
         "--log-interval",
         "0",
+        *extra,
     )
     return run, out
 
@@ -123,11 +124,21 @@ def test_train_local_writes_curve_model_and_evaluation(tmp_path):
     assert "policy.weight" in state and json.loads((run / "config.json").read_text())["model"]["name"] == "ours_grid"
     assert checkpoint.frames == curve[-1]["frames"] and f"weights in {path}" in out.stdout
 
-    # what `ctxnav train` wrote, `ctxnav eval` evaluates, by file or by the run's checkpoint folder
-    for target in (path, run / "checkpoints"):
-        evaluated = ctxnav("eval", "--checkpoint", str(target), "--episodes", "1", "--out-dir", str(tmp_path / "eval"))
-        assert f"ours_grid, weights version {checkpoint.version} ({checkpoint.frames} frames)" in evaluated.stdout
-        assert "| known scenes known targets | ours_grid |" in evaluated.stdout
+    # what `ctxnav train` wrote, `ctxnav eval` evaluates (here by the run's checkpoint folder; a file as well:
+    # tests/test_checkpoint.py)
+    evaluated = ctxnav(
+        "eval",
+        "--checkpoint",
+        str(run / "checkpoints"),
+        "--episodes",
+        "1",
+        "--out-dir",
+        str(run / "eval"),
+        "--splits",
+        "known_scenes_known_targets",  # the train scene only: no test scene to render here
+    )
+    assert f"ours_grid, weights version {checkpoint.version} ({checkpoint.frames} frames)" in evaluated.stdout
+    assert "| known scenes known targets | ours_grid |" in evaluated.stdout
 
 
 def test_eval_refuses_what_is_not_a_checkpoint_by_name(tmp_path):
@@ -144,7 +155,7 @@ def test_eval_refuses_what_is_not_a_checkpoint_by_name(tmp_path):
 
 
 def test_train_local_with_the_visual_branch_uses_cnn_features(tmp_path):
-    run, out = _train(tmp_path, "ours", 400)
+    run, out = _train(tmp_path, "ours", 400, "--feature-size", "64")  # a 64x64 input: a tenth of the time of 224
     assert "features bathroom_001" in out.stderr  # features computed once per state, with progress
     assert list((tmp_path / "cache").glob("bathroom_001-features-*.npz"))
     assert json.loads((run / "final_eval.json").read_text())["overall"]["episodes"] == 6

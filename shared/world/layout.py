@@ -10,6 +10,8 @@ connected, so the agent can walk everywhere that is left.
 
 from __future__ import annotations
 
+import copy
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -388,5 +390,11 @@ class _Generator:
 
 
 def generate_layout(room_type: str, index: int) -> SceneLayout:
-    """The layout of scene (room type, index); deterministic in both arguments."""
+    """The layout of scene (room type, index); deterministic in both arguments. Generating one takes
+    about 150 ms of pure Python, so each is made once per process and handed out as a copy."""
+    return copy.deepcopy(_generated(room_type, index))
+
+
+@functools.lru_cache(maxsize=256)  # a layout is a few kB
+def _generated(room_type: str, index: int) -> SceneLayout:
     return _Generator(room_type, index).run()
