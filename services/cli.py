@@ -36,7 +36,7 @@ def _index_range(text: str) -> list[int]:
 
 
 def _targets(text: str) -> str | list[str]:
-    """ "known", "unseen", or class names separated by commas."""
+    """The targets flag: "known", "unseen", or class names separated by commas."""
     return text if text in ("known", "unseen") else [t for t in text.split(",") if t]
 
 
@@ -69,7 +69,11 @@ EXPERIMENT_FLAGS = (
     Flag("--num-envs", "num_envs"),
     Flag("--max-steps", "task.max_steps", help="training episode step limit (the public code's)"),
     Flag("--embedding", "embedding.name", choices=("spatial", "semantic", "vectors")),
-    Flag("--feature-size", "features.input_size"),
+    Flag(
+        "--feature-size",
+        "features.input_size",
+        help="the CNN's input in pixels: frames are resized to it squared (>= 32; smaller is faster)",
+    ),
     Flag("--vectors", "embedding.vectors_path"),
     Flag("--gamma", "learner.gamma"),
     Flag("--lr", "learner.learning_rate"),
