@@ -97,8 +97,9 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
 
 
 def _world_config(args: argparse.Namespace, cache_rgb: bool = False) -> WorldConfig:
-    world = merge(WorldConfig(cache_rgb=cache_rgb), path_overrides(args, WORLD_FLAGS[:-1]))
-    return merge(world, {"cache_dir": resolve_cache_dir(args.cache_dir)})
+    overrides = path_overrides(args, WORLD_FLAGS)
+    overrides["cache_dir"] = resolve_cache_dir(args.cache_dir)  # unset: this host's default folder
+    return merge(WorldConfig(cache_rgb=cache_rgb), overrides)
 
 
 def cmd_classes(args: argparse.Namespace) -> int:

@@ -26,7 +26,7 @@ from ctxnav.evaluation import HEADLINE
 from ctxnav.experiment import ExperimentConfig, make_model, model_config
 from ctxnav.learning.checkpoint import CheckpointDir
 from ctxnav.learning.learner import Learner
-from ctxnav.learning.measures import MEASURES
+from ctxnav.learning.measures import summary_text
 from ctxnav.learning.rollout import concatenate
 from ctxnav.metrics import LearnerMetrics
 from ctxnav.service import RateMeter, Service, ServiceConfig
@@ -162,8 +162,7 @@ class LearnerService(Service):
                 self.drops.drop(wire.EVALUATION, error)
                 continue
             if message.split == HEADLINE and "done" in message.results:
-                overall = message.results["done"]["overall"]
-                figures = ", ".join(MEASURES[n].text(v) for n, v in overall.items() if n in MEASURES)
+                figures = summary_text(message.results["done"]["overall"])
                 self.log.info("evaluation of version %d, %s: %s", message.version, message.split, figures)
 
     def describe(self, session: zenoh.Session) -> str:
