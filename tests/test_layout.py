@@ -5,8 +5,16 @@ import numpy as np
 import pytest
 
 from ctxnav.world.classes import ROOM_TYPES, get_class
-from ctxnav.world.geometry import OVERLAP_TOLERANCE
-from ctxnav.world.layout import GENERATOR_VERSION, SceneLayout, generate_layout
+from ctxnav.world.geometry import OVERLAP_TOLERANCE, point_rect_distance
+from ctxnav.world.layout import (
+    AGENT_RADIUS,
+    CONNECTED_FRACTION,
+    GENERATOR_VERSION,
+    SceneLayout,
+    _largest_region,
+    generate_layout,
+)
+from ctxnav.world.navigation import StateGraph
 from ctxnav.world.rooms import get_room
 
 
@@ -32,11 +40,11 @@ def test_same_pair_same_layout_and_different_pairs_differ():
 def test_layout_is_pinned_to_the_generator_version():
     # If this fails, a change altered generated scenes: bump GENERATOR_VERSION (so no cache is
     # reused) and update the expected prefix below.
-    assert GENERATOR_VERSION == 1
+    assert GENERATOR_VERSION == 2
     assert _fingerprint(generate_layout("kitchen", 0))[:12] == KITCHEN_0_FINGERPRINT
 
 
-KITCHEN_0_FINGERPRINT = "acb99b5e6cfa"
+KITCHEN_0_FINGERPRINT = "719409a27064"
 
 
 def _part_boxes(layout: SceneLayout):
@@ -83,6 +91,40 @@ def test_objects_rest_on_what_carries_them(room):
             fx0, fy0, fx1, fy1 = inst.footprint
             cx0, cy0, cx1, cy1 = carrier.footprint
             assert cx0 - 1e-6 <= fx0 and fx1 <= cx1 + 1e-6 and cy0 - 1e-6 <= fy0 and fy1 <= cy1 + 1e-6
+
+
+def test_largest_region_counts_4_connected_cells():
+    lattice = np.array(
+        [
+            [1, 1, 0, 1, 1, 1],
+            [0, 1, 0, 0, 0, 1],
+            [1, 1, 0, 1, 0, 1],
+            [1, 0, 1, 0, 1, 1],  # diagonal neighbours are not connected
+        ],
+        dtype=bool,
+    )
+    assert _largest_region(lattice) == 7
+    spiral = np.ones((7, 7), dtype=bool)
+    spiral[1, 1:6] = spiral[1:6, 5] = spiral[5, 1:5] = spiral[3:5, 1] = spiral[3, 2:4] = False
+    assert _largest_region(spiral) == int(spiral.sum())  # one long corridor
+    assert _largest_region(np.zeros((3, 4), dtype=bool)) == 0
+
+
+@pytest.mark.parametrize("room", ROOM_TYPES)
+def test_the_state_graph_reaches_the_free_floor(room):
+    """Generation checks connectivity on the default state graph's lattice, so the graph keeps at
+    least CONNECTED_FRACTION of the positions where the agent fits (the rest is cut off)."""
+    for index in range(30):
+        layout = generate_layout(room, index)
+        graph = StateGraph(layout)
+        (nx, ny), step = graph.shape, graph.config.grid_step
+        xs, ys = np.meshgrid(graph.origin[0] + step * np.arange(nx), graph.origin[1] + step * np.arange(ny))
+        points = np.stack([xs.ravel(), ys.ravel()], axis=1)
+        r = AGENT_RADIUS - 1e-9  # the state graph's tolerance
+        inside = np.all((points >= r) & (points <= [layout.width - r, layout.depth - r]), axis=1)
+        clear = point_rect_distance(points, layout.obstacles()).min(axis=1, initial=np.inf) >= r
+        free = int((inside & clear).sum())
+        assert graph.num_positions >= CONNECTED_FRACTION * free - 1e-9, f"{layout.name}: {graph.num_positions}/{free}"
 
 
 def test_room_sizes_keep_bathrooms_small_and_living_rooms_broad():

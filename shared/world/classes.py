@@ -42,6 +42,7 @@ class ObjectClass:
     on: str = "on"  # on a carrier: "on" (anywhere), "back" (at the back edge), "hang" (in front)
     mount: tuple[float, float] = (0.0, 0.0)  # wall-mounted: height range of the bottom edge
     near_distance: float = 0.0  # preferred distance to the `near` object (0: as close as possible)
+    in_front: bool = False  # free-standing: always before the front of its `near` object, facing it
     keep_clear: float = 0.0  # depth in front of it (metres) that floor furniture must leave free
     structural: bool = False  # part of the room shell rather than a thing one would search for
 
@@ -123,7 +124,7 @@ CLASSES: tuple[ObjectClass, ...] = (
        near=("Sink", "Dresser"), mount=(1.1, 1.3)),
     # --- kitchen furniture and appliances -------------------------------------------------------
     _c("CounterTop", "counter", (0.9, 0.55, 0.86), (2.4, 0.65, 0.94), P.stone + P.wood,
-       {K: _o(1, 2, 3), T: _o(0.95)}, (FLOOR,)),
+       {K: _o(1, 3, 4), T: _o(1)}, (FLOOR,)),
     _c("Fridge", "fridge", (0.7, 0.65, 1.7), (0.9, 0.75, 1.95), P.white + P.metal, {K: _o(1)}, (FLOOR,),
        near=("CounterTop",)),
     _c("Cabinet", "cabinet", (0.6, 0.33, 0.6), (1.0, 0.38, 0.75), P.wood + P.white, {K: _o(0.9, 1, 3), T: _o(0.4)},
@@ -142,7 +143,7 @@ CLASSES: tuple[ObjectClass, ...] = (
        near=("CounterTop", "Desk", "Toilet", "SideTable")),
     _c("Sink", "box", (0.5, 0.4, 0.08), (0.8, 0.5, 0.12), P.metal + P.white, {K: _o(1), T: _o(1)}, ("CounterTop",)),
     _c("Faucet", "faucet", (0.06, 0.14, 0.2), (0.08, 0.18, 0.3), P.metal, {K: _o(1), T: _o(1)}, ("Sink",), on="back"),
-    _c("StoveBurner", "cooktop", (0.55, 0.5, 0.03), (0.75, 0.55, 0.05), P.dark + P.white, {K: _o(0.95)},
+    _c("StoveBurner", "cooktop", (0.55, 0.5, 0.03), (0.75, 0.55, 0.05), P.dark + P.white, {K: _o(1)},
        ("CounterTop",), on="back"),
     _c("StoveKnob", "box", (0.04, 0.03, 0.04), (0.05, 0.04, 0.05), P.dark + P.metal, {K: _o(0.8, 2, 4)},
        ("CounterTop",), near=("StoveBurner",)),
@@ -210,15 +211,15 @@ CLASSES: tuple[ObjectClass, ...] = (
     _c("Vase", "bottle", (0.1, 0.1, 0.18), (0.2, 0.2, 0.35), P.glass + P.plastic + P.white, {K: _o(0.4), L: _o(0.7)},
        ("ShelvingUnit", "DiningTable", "CoffeeTable", "SideTable", "TVStand", "TableTop")),
     # --- living room --------------------------------------------------------------------------
-    _c("TVStand", "cabinet", (1.0, 0.4, 0.45), (1.6, 0.5, 0.6), P.wood + P.dark + P.white, {L: _o(0.95)}, (FLOOR,)),
-    _c("Television", "television", (0.8, 0.25, 0.5), (1.3, 0.3, 0.8), P.dark, {L: _o(0.95), B: _o(0.3)},
+    _c("TVStand", "cabinet", (1.0, 0.4, 0.45), (1.6, 0.5, 0.6), P.wood + P.dark + P.white, {L: _o(1)}, (FLOOR,)),
+    _c("Television", "television", (0.8, 0.25, 0.5), (1.3, 0.3, 0.8), P.dark, {L: _o(1), B: _o(0.3)},
        ("TVStand", "Dresser"), on="back"),
-    _c("Sofa", "sofa", (1.7, 0.85, 0.8), (2.3, 1.0, 0.95), P.fabric, {L: _o(1)}, (FLOOR,), near=("TVStand",),
-       near_distance=2.4, placement="open"),
+    _c("Sofa", "sofa", (1.7, 0.85, 0.8), (2.3, 1.0, 0.95), P.fabric, {L: _o(1)}, (FLOOR,), near=("Television",),
+       near_distance=2.5, placement="open", in_front=True),
     _c("ArmChair", "sofa", (0.8, 0.8, 0.85), (1.0, 0.95, 1.0), P.fabric, {L: _o(0.7), B: _o(0.2)}, (FLOOR,),
        near=("CoffeeTable", "Sofa"), near_distance=0.45, placement="open"),
-    _c("CoffeeTable", "table", (0.9, 0.5, 0.4), (1.3, 0.7, 0.48), P.wood + P.glass, {L: _o(0.95)}, (FLOOR,),
-       near=("Sofa",), near_distance=0.45, placement="open"),
+    _c("CoffeeTable", "table", (0.9, 0.5, 0.4), (1.3, 0.7, 0.48), P.wood + P.glass, {L: _o(1)}, (FLOOR,),
+       near=("Sofa",), near_distance=0.45, placement="open", in_front=True),
     _c("TableTop", "table", (1.0, 0.7, 0.72), (1.5, 0.9, 0.78), P.wood + P.white, {L: _o(0.95)}, (FLOOR,),
        near=("Sofa",), near_distance=1.2, placement="open"),
     _c("SideTable", "table", (0.4, 0.4, 0.5), (0.55, 0.5, 0.65), P.wood + P.white, {L: _o(0.8), B: _o(1, 1, 2)},
@@ -370,6 +371,8 @@ def validate_table() -> list[str]:
                 problems.append(f"{c.name}: carrier {carrier} has no surface")
         if c.placement not in ("wall", "open") or c.on not in ("on", "back", "hang"):
             problems.append(f"{c.name}: bad placement {c.placement!r}/{c.on!r}")
+        if c.in_front and (c.placement != "open" or not c.on_floor or not c.near):
+            problems.append(f"{c.name}: in_front needs a free-standing floor class with a near object")
         if len(set(c.palette)) != len(c.palette) or not c.palette:
             problems.append(f"{c.name}: palette must be non-empty without repeats")
     if not problems:

@@ -7,8 +7,9 @@ from ctxnav.world.task import EpisodeSampler, TaskConfig
 
 
 def scene_summary(scene: Scene, task: TaskConfig = TaskConfig()) -> dict:
-    """Classes and objects present, reachable positions, state count and the targets available
-    (known and unseen lists, with the reason any was dropped). Renders all states if needed."""
+    """Classes and objects present (and any fixture missing), reachable positions, state count and
+    the targets available (known and unseen lists, with the reason any was dropped). Renders all
+    states if needed."""
     lay = scene.layout
     targets: dict[str, dict] = {}
     for which in ("known", "unseen"):
@@ -38,6 +39,7 @@ def scene_summary(scene: Scene, task: TaskConfig = TaskConfig()) -> dict:
             for i in lay.instances
         ],
         "skipped": lay.skipped,
+        "missing_fixtures": lay.missing_fixtures,  # a room type's fixtures that found no spot (normally none)
         "grid_step_m": scene.graph.config.grid_step,
         "reachable_positions": scene.graph.num_positions,
         "states": scene.num_states,

@@ -2,27 +2,34 @@
 
 A layout is a pure function of (room type, index): one numpy generator seeded from that pair
 drives every draw, so the same pair gives the same layout on any machine. Generation follows
-the class table: furniture first (against walls or free-standing), then what hangs on the walls,
-then small objects on the surfaces of the classes that carry them, each preferring a spot close
-to the classes it is usually near. Floor furniture is only accepted if the free floor stays
-connected, so the agent can walk everywhere that is left.
+the class table in two phases. First the door and the room type's fixtures (`RoomType.fixtures`:
+what makes a kitchen a kitchen), each retried with fresh draws and the whole phase drawn afresh
+if one still finds no spot, so every scene has them. Then everything else: furniture (against
+walls or free-standing), what hangs on the walls, then small objects on the surfaces of the
+classes that carry them, each preferring a spot close to the classes it is usually near. Floor
+furniture is only accepted if the free floor stays connected, so the agent can walk everywhere
+that is left.
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ctxnav.world.classes import CLASS_INDEX, ObjectClass, Occurrence, classes_in, get_class, placement_level
-from ctxnav.world.geometry import boxes_overlap, point_rect_distance, rect_rect_distance
+from ctxnav.world.geometry import OVERLAP_TOLERANCE, point_rect_distance
 from ctxnav.world.rooms import get_room
 from ctxnav.world.shapes import Part, Rgb, build_parts
 
-#: Bumped whenever a change alters what any (room type, index) pair generates; part of cache keys.
-GENERATOR_VERSION = 1
+log = logging.getLogger(__name__)
+
+#: Bumped whenever a change alters what any (room type, index) pair generates; part of the RNG seed
+#: and of cache keys. 2: fixtures first and always, the seating group, vectorised candidate checks.
+GENERATOR_VERSION = 2
 
 AGENT_RADIUS = 0.2  # metres; the agent never stands closer than this to furniture or walls
 AGENT_HEIGHT = 1.6  # metres; things mounted entirely above this do not block the agent
@@ -30,9 +37,15 @@ FLOOR_CLUTTER = 0.05  # metres; flat things lower than this (rugs, mats) do not 
 OPEN_FURNITURE_AISLE = 0.55  # metres kept free around free-standing furniture, except to its anchor
 NEAR_PROBABILITY = 0.85  # chance that an instance honours its `near` preference (else: anywhere valid)
 CANDIDATES = 40  # positions tried per instance
+CONNECTED_TRIES = 6  # best valid positions checked for floor connectivity before an instance is skipped
+PLACE_TRIES = 3  # placements of an instance (each with a fresh size and candidates) before it is skipped
+FIXTURE_ATTEMPTS = 8  # fresh draws of room, door and fixtures before a fixture is reported missing
 COLOUR_JITTER = 0.08  # relative jitter of each colour channel, so instances of one class differ
-CONNECTIVITY_STEP = 0.25  # metres; lattice on which floor connectivity is checked while generating
+# metres; floor connectivity is checked on the state graph's default lattice (NavigationConfig's
+# grid_step, centred the same way), so the default graph keeps the walkable floor generation kept
+CONNECTIVITY_STEP = 0.5
 CONNECTED_FRACTION = 0.95  # share of the free lattice that must stay in one walkable region
+EPS = 1e-6  # metres; slack for floating-point contact (walls, floor, aisles)
 
 _ROOM_SEED = {"kitchen": 11, "living_room": 23, "bedroom": 37, "bathroom": 41}
 
@@ -77,6 +90,7 @@ class SceneLayout:
     wall_rgb: Rgb
     instances: list[Instance] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)  # instances drawn but with no valid spot
+    missing_fixtures: list[str] = field(default_factory=list)  # fixtures with no spot in any attempt
 
     @property
     def name(self) -> str:
@@ -117,36 +131,112 @@ def _to_world(parts: list[Part], x: float, y: float, z: float, q: int) -> tuple[
     return tuple(out)
 
 
-def _flood_fill_largest(free: np.ndarray) -> int:
-    """Size of the largest 4-connected region of a boolean lattice."""
-    seen = np.zeros_like(free)
-    best = 0
-    nx, ny = free.shape
-    for sx, sy in zip(*np.nonzero(free)):
-        if seen[sx, sy]:
-            continue
-        stack = [(sx, sy)]
-        seen[sx, sy] = True
-        size = 0
-        while stack:
-            cx, cy = stack.pop()
-            size += 1
-            for ax, ay in ((cx + 1, cy), (cx - 1, cy), (cx, cy + 1), (cx, cy - 1)):
-                if 0 <= ax < nx and 0 <= ay < ny and free[ax, ay] and not seen[ax, ay]:
-                    seen[ax, ay] = True
-                    stack.append((ax, ay))
-        best = max(best, size)
-    return best
+def _turned_boxes(parts: list[Part]) -> np.ndarray:
+    """(4, parts, 6) boxes of a shape's parts about its local origin, turned by 0..3 quarter turns:
+    a candidate's boxes are then one addition, with no Part objects built until one is accepted."""
+    centre = np.array([p.center for p in parts])
+    half = np.array([p.half for p in parts])
+    turns = []
+    for q in range(4):
+        cx, cy = centre[:, 0], centre[:, 1]
+        for _ in range(q):
+            cx, cy = -cy, cx
+        hx, hy = (half[:, 0], half[:, 1]) if q % 2 == 0 else (half[:, 1], half[:, 0])
+        c, h = np.stack([cx, cy, centre[:, 2]], axis=1), np.stack([hx, hy, half[:, 2]], axis=1)
+        turns.append(np.concatenate([c - h, c + h], axis=1))
+    return np.stack(turns)
+
+
+def _overlap_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether each box of `a` (A, 6) interpenetrates each of `b` (B, 6) -> (A, B)."""
+    lo = np.maximum(a[:, None, :3], b[None, :, :3])
+    hi = np.minimum(a[:, None, 3:], b[None, :, 3:])
+    return np.all(hi - lo > OVERLAP_TOLERANCE, axis=2)
+
+
+def _colliding(candidates: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Which candidates (C, parts, 6) have a part inside any of `boxes` (N, 6). Their union boxes
+    are tested first, so parts are compared only where something is close."""
+    hit = np.zeros(len(candidates), dtype=bool)
+    if not len(candidates) or not len(boxes):
+        return hit
+    c, n = np.nonzero(_overlap_matrix(_union_boxes(candidates), boxes))
+    parts, other = candidates[c], boxes[n][:, None, :]
+    lo = np.maximum(parts[..., :3], other[..., :3])
+    hi = np.minimum(parts[..., 3:], other[..., 3:])
+    hit[c[np.all(hi - lo > OVERLAP_TOLERANCE, axis=2).any(axis=1)]] = True
+    return hit
+
+
+def _union_boxes(candidates: np.ndarray) -> np.ndarray:
+    """Each candidate's (C, parts, 6) bounding box -> (C, 6)."""
+    return np.concatenate([candidates[:, :, :3].min(axis=1), candidates[:, :, 3:].max(axis=1)], axis=1)
+
+
+def _gaps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Gap between each rectangle of `a` (A, 4) and each of `b` (B, 4) -> (A, B); 0 where they touch."""
+    dx = np.maximum(np.maximum(b[None, :, 0] - a[:, None, 2], a[:, None, 0] - b[None, :, 2]), 0.0)
+    dy = np.maximum(np.maximum(b[None, :, 1] - a[:, None, 3], a[:, None, 1] - b[None, :, 3]), 0.0)
+    return np.hypot(dx, dy)
+
+
+def _largest_region(free: np.ndarray) -> int:
+    """Size of the largest 4-connected region of a boolean lattice: every free cell starts with its
+    own label and takes its smallest neighbour's until nothing changes (a few dozen numpy passes
+    where a Python flood fill visits every cell), with label jumping to shorten the chains."""
+    labels = np.where(free, np.arange(free.size).reshape(free.shape), free.size)
+    while True:
+        low = labels.copy()
+        np.minimum(low[1:], labels[:-1], out=low[1:])
+        np.minimum(low[:-1], labels[1:], out=low[:-1])
+        np.minimum(low[:, 1:], labels[:, :-1], out=low[:, 1:])
+        np.minimum(low[:, :-1], labels[:, 1:], out=low[:, :-1])
+        low = np.where(free, low, free.size)
+        flat = np.append(low.ravel(), free.size)
+        low = np.where(free, flat[low], free.size)  # jump: take one's label's own label
+        if np.array_equal(low, labels):
+            break
+        labels = low
+    counts = np.bincount(labels[free])
+    return int(counts.max()) if len(counts) else 0
+
+
+def _order(classes: list[ObjectClass]) -> list[ObjectClass]:
+    """Placement order: a class after everything it stands on or is near; the door, then large first."""
+    return sorted(classes, key=lambda c: (placement_level(c), not c.structural, -np.prod(c.size_max)))
+
+
+def _centred_lattice(length: float) -> np.ndarray:
+    """Lattice coordinates along one wall, CONNECTIVITY_STEP apart and centred (as StateGraph's)."""
+    n = int(np.floor(length / CONNECTIVITY_STEP + 1e-9))
+    return (length - (n - 1) * CONNECTIVITY_STEP) / 2 + CONNECTIVITY_STEP * np.arange(n)
+
+
+@functools.cache
+def _always_hanging(room_type: str) -> dict[str, list[ObjectClass]]:
+    """Holder class -> the classes that always hang from it in this room type (towel on its rail)."""
+    hanging: dict[str, list[ObjectClass]] = {}
+    for c in classes_in(room_type):
+        if c.on == "hang" and c.rooms[room_type].probability == 1:
+            for holder in c.carriers:
+                hanging.setdefault(holder, []).append(c)
+    return hanging
+
+
+Spot = tuple[float, float, float, int, int | None]  # x, y, z, quarter turns, carrier instance
 
 
 class _Generator:
     """Places the instances of one scene; holds the scene-so-far and the random generator."""
 
-    def __init__(self, room_type: str, index: int) -> None:
+    def __init__(self, room_type: str, index: int, attempt: int = 0) -> None:
         if index < 0:
             raise ValueError(f"scene index must be >= 0, got {index}")
         room = get_room(room_type)
-        self.rng = np.random.default_rng(np.random.SeedSequence([_ROOM_SEED[room_type], index, GENERATOR_VERSION]))
+        self.fixtures = room.fixtures
+        self.hanging = _always_hanging(room_type)
+        seed = np.random.SeedSequence([_ROOM_SEED[room_type], index, GENERATOR_VERSION, attempt])
+        self.rng = np.random.default_rng(seed)
         u = self.rng.uniform
         self.layout = SceneLayout(
             room_type,
@@ -157,12 +247,14 @@ class _Generator:
             self._colour(room.floor_palette),
             self._colour(room.wall_palette),
         )
-        self.part_boxes = np.zeros((0, 6))
-        self.floor_rects: list[tuple[np.ndarray, int]] = []  # (footprint, instance index)
-        self.keep_clear: list[np.ndarray] = []
         lw, ld = self.layout.width, self.layout.depth
-        gx = np.arange(CONNECTIVITY_STEP / 2, lw, CONNECTIVITY_STEP)
-        gy = np.arange(CONNECTIVITY_STEP / 2, ld, CONNECTIVITY_STEP)
+        walls = np.array([lw, ld, lw, ld])
+        self.wall_cdf = np.cumsum(walls) / walls.sum()  # a wall is drawn with probability by length
+        self.part_boxes = np.zeros((0, 6))
+        self.floor_rects = np.zeros((0, 4))  # footprints of floor furniture that blocks the agent
+        self.floor_ids = np.zeros(0, dtype=int)  # and their instance indices
+        self.keep_clear = np.zeros((0, 4))
+        gx, gy = _centred_lattice(lw), _centred_lattice(ld)
         self.lattice_shape = (len(gx), len(gy))
         xs, ys = np.meshgrid(gx, gy, indexing="ij")
         self.lattice = np.stack([xs.ravel(), ys.ravel()], axis=1)
@@ -190,23 +282,30 @@ class _Generator:
         return int(self.rng.integers(occ.low, occ.high + 1))
 
     # -- candidates --------------------------------------------------------------------------
-    def _wall_candidate(self, size: tuple[float, float, float], z: float) -> tuple[float, float, int] | None:
+    def _wall_candidate(self, size: tuple[float, float, float]) -> tuple[float, float, int] | None:
         """A random spot with the object's back against a wall: (x, y, quarter turns)."""
         w, d, _ = size
         lw, ld = self.layout.width, self.layout.depth
-        lengths = np.array([lw, ld, lw, ld])
-        wall = int(self.rng.choice(4, p=lengths / lengths.sum()))
-        if w > lengths[wall]:
+        wall = min(int(np.searchsorted(self.wall_cdf, self.rng.random(), side="right")), 3)
+        length = lw if wall % 2 == 0 else ld
+        if w > length:
             return None
-        t = float(self.rng.uniform(w / 2, lengths[wall] - w / 2))
+        t = float(self.rng.uniform(w / 2, length - w / 2))
         # south (front +y), east (front -x), north (front -y), west (front +x)
         return [(t, d / 2, 0), (lw - d / 2, t, 1), (lw - t, ld - d / 2, 2), (d / 2, ld - t, 3)][wall]
 
+    def _along(self, a0: float, a1: float, w: float) -> float:
+        """A centre for something `w` wide beside the span a0..a1: it covers the span or lies
+        within it, whichever is wider, so a sofa stays centred on the TV it faces."""
+        slack = abs(a1 - a0 - w) / 2
+        return float(self.rng.uniform((a0 + a1) / 2 - slack, (a0 + a1) / 2 + slack))
+
     def _open_candidate(
-        self, size: tuple[float, float, float], anchor: Instance | None, distance: float
+        self, cls: ObjectClass, size: tuple[float, float, float], anchor: Instance | None
     ) -> tuple[float, float, int] | None:
-        """A free-standing spot: anywhere in the room, or `distance` off a side of `anchor`,
-        turned to face it (chairs at a table, a sofa before the TV)."""
+        """A free-standing spot: anywhere in the room, or `near_distance` off a side of `anchor`
+        (its front for `in_front` classes), turned to face it (chairs at a table, a sofa before
+        the TV, a coffee table before the sofa)."""
         w, d, _ = size
         lw, ld = self.layout.width, self.layout.depth
         if anchor is None:
@@ -219,17 +318,16 @@ class _Generator:
                 int(self.rng.integers(4)),
             )
         fx0, fy0, fx1, fy1 = anchor.footprint
-        side = int(self.rng.integers(4))  # the anchor's south, east, north, west side
-        off = distance + d / 2 + 0.02
+        # the anchor's south, east, north, west side; its front is the side it faces
+        side = (anchor.quarter_turns + 2) % 4 if cls.in_front else int(self.rng.integers(4))
+        off = cls.near_distance + d / 2 + 0.02
         if side in (0, 2):
-            x = float(self.rng.uniform(fx0 + w / 2, max(fx1 - w / 2, fx0 + w / 2)))
+            x = self._along(fx0, fx1, w)
             y = fy0 - off if side == 0 else fy1 + off
-            q = 0 if side == 0 else 2
         else:
-            y = float(self.rng.uniform(fy0 + w / 2, max(fy1 - w / 2, fy0 + w / 2)))
+            y = self._along(fy0, fy1, w)
             x = fx1 + off if side == 1 else fx0 - off
-            q = 1 if side == 1 else 3
-        return x, y, q
+        return x, y, side
 
     def _surface_candidate(
         self, cls: ObjectClass, size: tuple[float, float, float], carrier: Instance
@@ -256,99 +354,109 @@ class _Generator:
         ox, oy = _rotate(u, v, carrier.quarter_turns)
         return carrier.x + ox, carrier.y + oy, carrier.z + surf.z * ch, (carrier.quarter_turns + r) % 4
 
-    # -- validity ----------------------------------------------------------------------------
-    def _fits(self, cls: ObjectClass, parts: tuple[Part, ...], anchors: set[int]) -> bool:
-        box = _union_aabb(parts)
-        lw, ld, lh = self.layout.width, self.layout.depth, self.layout.height
-        eps = 1e-6
-        if box[0] < -eps or box[1] < -eps or box[2] < -eps or box[3] > lw + eps or box[4] > ld + eps or box[5] > lh:
-            return False
-        for p in parts:
-            c, hh = np.array(p.center), np.array(p.half)
-            if boxes_overlap(np.concatenate([c - hh, c + hh]), self.part_boxes).any():
-                return False
-        if cls.on_floor and box[2] < eps:
-            rect = np.array([box[0], box[1], box[3], box[4]])
-            for other, idx in self.floor_rects:
-                aisle = OPEN_FURNITURE_AISLE if cls.placement == "open" and idx not in anchors else 0.0
-                if rect_rect_distance(rect, other[None])[0] < aisle - eps:
-                    return False
-            for zone in self.keep_clear:
-                if rect_rect_distance(rect, zone[None])[0] <= 0.0 and box[5] > FLOOR_CLUTTER:
-                    return False
-        return True
+    def _candidate(
+        self, cls: ObjectClass, size: tuple[float, float, float], choices: list[str | Instance], anchors: list[Instance]
+    ) -> Spot | None:
+        """One random spot on the floor, a wall or a carrier from `choices`; near one of `anchors`
+        (if any) when free-standing."""
+        pick = choices[int(self.rng.integers(len(choices)))]
+        if isinstance(pick, Instance):
+            spot = self._surface_candidate(cls, size, pick)
+            return None if spot is None else (*spot, pick.index)
+        if pick == "wall":
+            z = float(self.rng.uniform(*cls.mount))
+            flat = self._wall_candidate(size)
+        elif cls.placement == "open":
+            z = 0.0
+            flat = self._open_candidate(cls, size, anchors[int(self.rng.integers(len(anchors)))] if anchors else None)
+        else:
+            z = 0.0
+            flat = self._wall_candidate(size)
+        return None if flat is None else (flat[0], flat[1], z, flat[2], None)
 
-    def _stays_connected(self, parts: tuple[Part, ...]) -> bool:
-        box = _union_aabb(parts)
+    def _reserved(self, cls: ObjectClass, size: tuple[float, float, float]) -> list[Part]:
+        """Room kept in front of a holder for the largest of what always hangs from it (a towel
+        on its rail), so that the holder is not put where that could never hang."""
+        w, d, h = size
+        reserved = []
+        for dep in self.hanging.get(cls.name, ()):
+            dw, dd, dh = dep.size_max
+            reserved.append(Part("box", (0.0, (d + dd) / 2, h - dh / 2), (max(w, dw) / 2, dd / 2, dh / 2), (0, 0, 0)))
+        return reserved
+
+    # -- validity ----------------------------------------------------------------------------
+    def _valid(self, cls: ObjectClass, boxes: np.ndarray, anchor_ids: np.ndarray) -> np.ndarray:
+        """Which candidates (C, parts, 6) fit: inside the room, into nothing else, and as floor
+        furniture keeping free-standing aisles (except to its anchors; a seating group's to the
+        walls too) and the door's area clear."""
+        lo, hi = boxes[:, :, :3].min(axis=1), boxes[:, :, 3:].max(axis=1)
+        floor = np.array([self.layout.width, self.layout.depth])
+        ok = (lo >= -EPS).all(axis=1) & (hi[:, :2] <= floor + EPS).all(axis=1) & (hi[:, 2] <= self.layout.height)
+        inside = np.flatnonzero(ok)
+        ok[inside] = ~_colliding(boxes[inside], self.part_boxes)
+        if not cls.on_floor:
+            return ok
+        rects = np.concatenate([lo[:, :2], hi[:, :2]], axis=1)
+        standing = lo[:, 2] < EPS
+        if cls.in_front:  # a seating group stands free in the room, with an aisle to every wall
+            aisle = OPEN_FURNITURE_AISLE
+            ok &= (lo[:, :2] >= aisle).all(axis=1) & (hi[:, :2] <= floor - aisle).all(axis=1)
+        if cls.placement == "open" and len(self.floor_rects):
+            aisles = np.where(np.isin(self.floor_ids, anchor_ids), 0.0, OPEN_FURNITURE_AISLE)
+            ok &= ~(standing & (_gaps(rects, self.floor_rects) < aisles - EPS).any(axis=1))
+        if len(self.keep_clear):
+            blocking = standing & (hi[:, 2] > FLOOR_CLUTTER)
+            ok &= ~(blocking & (_gaps(rects, self.keep_clear) <= 0.0).any(axis=1))
+        return ok
+
+    def _stays_connected(self, box: np.ndarray) -> bool:
         if box[2] >= AGENT_HEIGHT or box[5] <= FLOOR_CLUTTER:
             return True
         rect = np.array([[box[0], box[1], box[3], box[4]]])
         free = self.lattice_free & (point_rect_distance(self.lattice, rect)[:, 0] >= AGENT_RADIUS)
         count = int(free.sum())
-        return count > 0 and _flood_fill_largest(free.reshape(self.lattice_shape)) >= CONNECTED_FRACTION * count
+        return count > 0 and _largest_region(free.reshape(self.lattice_shape)) >= CONNECTED_FRACTION * count
 
     # -- placing -----------------------------------------------------------------------------
-    def _anchor_distance(self, parts: tuple[Part, ...], anchors: list[Instance]) -> float:
-        if not anchors:
-            return 0.0
-        box = _union_aabb(parts)
-        rect = np.array([box[0], box[1], box[3], box[4]])
-        return float(rect_rect_distance(rect, np.array([a.footprint for a in anchors])).min())
-
     def place(self, cls: ObjectClass) -> bool:
+        """One instance of `cls` at the best of CANDIDATES random valid spots (closest to the
+        preferred distance from what it is near); False if none is valid."""
         size = self._size(cls)
         rgb = self._colour(cls.palette)
         anchors = [i for i in self.layout.instances if i.cls in cls.near]
-        honour_near = bool(anchors) and self.rng.random() < NEAR_PROBABILITY
-        carriers = [i for i in self.layout.instances if i.cls in cls.carriers]
-        scored: list[tuple[float, float, tuple[Part, ...], float, float, float, int, int | None]] = []
+        honour_near = bool(anchors) and (cls.in_front or self.rng.random() < NEAR_PROBABILITY)
+        carrier_classes = set(cls.carriers)
+        carriers = [i for i in self.layout.instances if i.cls in carrier_classes]
+        places = [place for place, ok in (("floor", cls.on_floor), ("wall", cls.on_wall)) if ok]
+        choices: list[str | Instance] = [*places, *carriers]
+        if not choices:
+            return False
+        drawn = (self._candidate(cls, size, choices, anchors if honour_near else []) for _ in range(CANDIDATES))
+        spots = [s for s in drawn if s is not None]
+        if not spots:
+            return False
         local = build_parts(cls.shape, size, rgb)
-        for _ in range(CANDIDATES):
-            carrier: Instance | None = None
-            choices = (["floor"] if cls.on_floor else []) + (["wall"] if cls.on_wall else []) + carriers
-            pick = choices[int(self.rng.integers(len(choices)))] if choices else None
-            if pick is None:
-                return False
-            if isinstance(pick, Instance):
-                carrier = pick
-                spot = self._surface_candidate(cls, size, carrier)
-                if spot is None:
-                    continue
-                x, y, z, q = spot
-            elif pick == "wall":
-                z = float(self.rng.uniform(*cls.mount))
-                spot2 = self._wall_candidate(size, z)
-                if spot2 is None:
-                    continue
-                x, y, q = spot2
-            elif cls.placement == "open":
-                anchor = anchors[int(self.rng.integers(len(anchors)))] if honour_near else None
-                spot2 = self._open_candidate(size, anchor, cls.near_distance)
-                if spot2 is None:
-                    continue
-                x, y, q = spot2
-                z = 0.0
-            else:
-                spot2 = self._wall_candidate(size, 0.0)
-                if spot2 is None:
-                    continue
-                x, y, q = spot2
-                z = 0.0
-            parts = _to_world(local, x, y, z, q)
-            anchor_ids = {a.index for a in anchors}
-            if not self._fits(cls, parts, anchor_ids):
+        xyz = np.array([s[:3] for s in spots])
+        turned = _turned_boxes(local + self._reserved(cls, size))
+        boxes = turned[[s[3] for s in spots]] + np.tile(xyz, 2)[:, None, :]
+        valid = np.flatnonzero(self._valid(cls, boxes, np.array([a.index for a in anchors], dtype=int)))
+        own = _union_boxes(boxes[:, : len(local)])  # each candidate's box without what it reserves
+        for c in self._ranked(cls, own, valid, anchors if honour_near else [])[:CONNECTED_TRIES]:
+            x, y, z, q, carrier = spots[c]
+            if cls.on_floor and z == 0.0 and not self._stays_connected(own[c]):
                 continue
-            score = abs(self._anchor_distance(parts, anchors) - cls.near_distance) if honour_near else 0.0
-            scored.append(
-                (score, float(self.rng.random()), parts, x, y, z, q, carrier.index if carrier is not None else None)
-            )
-        scored.sort(key=lambda s: (s[0], s[1]))
-        for _, _, parts, x, y, z, q, carrier_index in scored[:6]:
-            if cls.on_floor and z == 0.0 and not self._stays_connected(parts):
-                continue
-            self._add(cls, size, x, y, z, q, rgb, carrier_index, parts)
+            self._add(cls, size, x, y, z, q, rgb, carrier, _to_world(local, x, y, z, q))
             return True
         return False
+
+    def _ranked(self, cls: ObjectClass, own: np.ndarray, valid: np.ndarray, anchors: list[Instance]) -> np.ndarray:
+        """The `valid` candidates (boxes `own`) best first: closest to the preferred distance from
+        the nearest of `anchors` (all equal without), ties in random order."""
+        score = np.zeros(len(valid))
+        if anchors and len(valid):
+            gaps = _gaps(own[valid][:, [0, 1, 3, 4]], np.array([a.footprint for a in anchors]))
+            score = np.abs(gaps.min(axis=1) - cls.near_distance)
+        return valid[np.lexsort((self.rng.random(len(valid)), score))]
 
     def _add(
         self,
@@ -370,31 +478,61 @@ class _Generator:
         if box[2] < AGENT_HEIGHT and box[5] > FLOOR_CLUTTER:
             rect = inst.footprint
             if z == 0.0 and cls.on_floor:
-                self.floor_rects.append((rect, inst.index))
+                self.floor_rects = np.vstack([self.floor_rects, rect])
+                self.floor_ids = np.append(self.floor_ids, inst.index)
             self.lattice_free &= point_rect_distance(self.lattice, rect[None])[:, 0] >= AGENT_RADIUS
         if cls.keep_clear > 0:
             fx, fy = _rotate(0.0, size[1] / 2 + cls.keep_clear / 2, q)
             hx, hy = (size[0] / 2, cls.keep_clear / 2) if q % 2 == 0 else (cls.keep_clear / 2, size[0] / 2)
-            self.keep_clear.append(np.array([x + fx - hx, y + fy - hy, x + fx + hx, y + fy + hy]))
+            zone = np.array([x + fx - hx, y + fy - hy, x + fx + hx, y + fy + hy])
+            self.keep_clear = np.vstack([self.keep_clear, zone])
 
-    def run(self) -> SceneLayout:
-        order = sorted(
-            classes_in(self.layout.room_type),
-            key=lambda c: (placement_level(c), not c.structural, -np.prod(c.size_max)),
-        )
-        for cls in order:
+    def _place_all(self, classes: list[ObjectClass]) -> None:
+        """Every drawn instance of `classes`, in placement order; each retried, then skipped."""
+        for cls in _order(classes):
             for _ in range(self._count(cls.rooms[self.layout.room_type])):
-                if not self.place(cls):
+                if not any(self.place(cls) for _ in range(PLACE_TRIES)):
                     self.layout.skipped.append(cls.name)
+
+    def _first_phase(self, cls: ObjectClass) -> bool:
+        return cls.structural or cls.name in self.fixtures
+
+    def place_fixtures(self) -> _Generator:
+        """The door and the fixtures, before anything can take their place."""
+        self._place_all([c for c in classes_in(self.layout.room_type) if self._first_phase(c)])
+        present = set(self.layout.classes_present())
+        self.layout.missing_fixtures = [f for f in self.fixtures if f not in present]
+        return self
+
+    def place_rest(self) -> SceneLayout:
+        """Everything else, around the fixtures."""
+        self._place_all([c for c in classes_in(self.layout.room_type) if not self._first_phase(c)])
         return self.layout
+
+
+def _with_fixtures(room_type: str, index: int) -> _Generator:
+    """The first of FIXTURE_ATTEMPTS fresh draws whose fixtures all fit, else the one missing fewest
+    (reported: the layout lists them and a warning names them)."""
+    best = _Generator(room_type, index).place_fixtures()
+    attempts = 1
+    while best.layout.missing_fixtures and attempts < FIXTURE_ATTEMPTS:
+        again = _Generator(room_type, index, attempts).place_fixtures()
+        attempts += 1
+        if len(again.layout.missing_fixtures) < len(best.layout.missing_fixtures):
+            best = again
+    if best.layout.missing_fixtures:
+        log.warning(
+            "%s: no spot for fixtures %s in %d attempts", best.layout.name, best.layout.missing_fixtures, attempts
+        )
+    return best
 
 
 def generate_layout(room_type: str, index: int) -> SceneLayout:
     """The layout of scene (room type, index); deterministic in both arguments. Generating one takes
-    about 150 ms of pure Python, so each is made once per process and handed out as a copy."""
+    about 40 ms, so each is made once per process and handed out as a copy."""
     return copy.deepcopy(_generated(room_type, index))
 
 
 @functools.lru_cache(maxsize=256)  # a layout is a few kB
 def _generated(room_type: str, index: int) -> SceneLayout:
-    return _Generator(room_type, index).run()
+    return _with_fixtures(room_type, index).place_rest()

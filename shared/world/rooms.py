@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ctxnav.world.classes import ROOM_TYPES, check_room_type
+from ctxnav.world.classes import ROOM_TYPES, check_room_type, classes_in, get_class
 
 
 @dataclass(frozen=True)
@@ -19,6 +19,9 @@ class RoomType:
     wall_palette: tuple[str, ...]
     known_targets: tuple[str, ...]  # paper V-A, trained on
     unseen_targets: tuple[str, ...]  # paper V-A, only evaluated
+    # What makes the room recognisable: in every scene, placed right after the door and retried;
+    # a fixture that still finds no spot is reported (`SceneLayout.missing_fixtures`).
+    fixtures: tuple[str, ...] = ()
 
 
 # Sizes: AI2-THOR's bathrooms are small and its living rooms broad (paper V-E); these ranges keep
@@ -33,6 +36,7 @@ ROOMS: dict[str, RoomType] = {
         ("#f3efe6", "#e3ecef", "#f6e7c8"),
         ("Toaster", "Microwave", "Fridge", "CoffeeMachine", "GarbageCan", "Bowl"),
         ("Mug", "Pot", "Cup"),
+        fixtures=("CounterTop", "Fridge", "Sink", "StoveBurner"),
     ),
     "living_room": RoomType(
         "living_room",
@@ -43,6 +47,7 @@ ROOMS: dict[str, RoomType] = {
         ("#efe9e1", "#dfe8df", "#e9dcc9"),
         ("Pillow", "Laptop", "Television", "GarbageCan", "Bowl"),
         ("Sofa", "Box", "TableTop"),
+        fixtures=("TVStand", "Television", "Sofa", "CoffeeTable"),  # a seating group facing the TV
     ),
     "bedroom": RoomType(
         "bedroom",
@@ -53,6 +58,7 @@ ROOMS: dict[str, RoomType] = {
         ("#e7eef3", "#f1e6f0", "#f4f0e4"),
         ("HousePlant", "Lamp", "Book", "AlarmClock"),
         ("Mirror", "CD", "CellPhone"),
+        fixtures=("Bed",),
     ),
     "bathroom": RoomType(
         "bathroom",
@@ -63,6 +69,7 @@ ROOMS: dict[str, RoomType] = {
         ("#ffffff", "#dff0f5", "#eef5ea"),
         ("Sink", "ToiletPaper", "SoapBottle", "LightSwitch"),
         ("Toilet", "Towel"),
+        fixtures=("CounterTop", "Sink", "Toilet", "ToiletPaperHanger", "ToiletPaper"),  # the vanity carries the Sink
     ),
 }
 assert tuple(ROOMS) == ROOM_TYPES
@@ -70,6 +77,26 @@ assert tuple(ROOMS) == ROOM_TYPES
 
 def get_room(name: str) -> RoomType:
     return ROOMS[check_room_type(name)]
+
+
+def fixture_problems() -> list[str]:
+    """Why some room's fixtures could not always be placed first (empty when they can): each must
+    occur with probability 1, and what it stands on or is placed near must be placed before it (a
+    fixture, or the room shell)."""
+    problems = []
+    for room in ROOMS.values():
+        in_room = {c.name for c in classes_in(room.name)}
+        shell = {c.name for c in classes_in(room.name) if c.structural}
+        for name in room.fixtures:
+            cls = get_class(name)
+            if name not in in_room or cls.rooms[room.name].probability < 1:
+                problems.append(f"{room.name}: fixture {name} does not always occur there")
+                continue
+            if cls.carriers and not set(cls.carriers) & set(room.fixtures):
+                problems.append(f"{room.name}: nothing that carries fixture {name} is a fixture")
+            if unplaced := (set(cls.near) & in_room) - set(room.fixtures) - shell:
+                problems.append(f"{room.name}: fixture {name} is placed near non-fixtures {sorted(unplaced)}")
+    return problems
 
 
 @dataclass(frozen=True)
