@@ -14,6 +14,7 @@ from ctxnav.config import merge
 from ctxnav.services.flags import Flag, add_config_flags, add_path_flags, config_from_flags, path_overrides
 from ctxnav.world.cache import resolve_cache_dir
 from ctxnav.world.classes import CLASSES, ROOM_TYPES
+from ctxnav.world.render import BOX_PASSES
 from ctxnav.world.rooms import Splits
 from ctxnav.world.scene import WorldConfig
 
@@ -45,6 +46,8 @@ def _targets(text: str) -> str | list[str]:
 WORLD_FLAGS = (
     Flag("--width", "render.width"),
     Flag("--height", "render.height"),
+    Flag("--box-pass", "render.box_pass", choices=BOX_PASSES),
+    Flag("--box-resolution", "render.box_resolution"),
     Flag("--grid-step", "navigation.grid_step"),
     Flag("--cache-dir", "cache_dir", help="scene cache folder ($CTXNAV_CACHE or ~/.cache/ctxnav); 'none' disables it"),
 )
@@ -58,7 +61,9 @@ EXPERIMENT_FLAGS = (
         parse=_index_range,
         help="train scene indices, e.g. 0-1 or 0,3 (unset: the split's)",
     ),
-    Flag("--train-scenes", "splits.train_scenes"),
+    Flag("--train-scenes", "splits.train_scenes", help="train scenes per room type: 0-19, then 30 onwards"),
+    Flag("--working-set", "pool.working_set"),
+    Flag("--rotate-every", "pool.rotate_every"),
     Flag(
         "--targets",
         "targets",
@@ -156,11 +161,12 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from ctxnav.benchmarks import learning, world
-    from ctxnav.services import throughput
+    from ctxnav.benchmarks import learning, states, world
+    from ctxnav.services import startup, throughput
     from ctxnav.storage import write_json
 
-    suite = {"world": world, "learning": learning, "throughput": throughput}[args.suite]
+    suites = {"world": world, "states": states, "learning": learning, "throughput": throughput, "startup": startup}
+    suite = suites[args.suite]
     result = suite.run(quick=args.quick)
     print(suite.table(result))
     if args.json:
@@ -253,6 +259,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     experiment = from_dict(ExperimentConfig, checkpoint.config)
     if args.cache_dir is not None:
         experiment = with_local_cache(experiment, args.cache_dir)
+    if args.box_pass is not None:
+        experiment = merge(experiment, {"world": {"render": {"box_pass": args.box_pass}}})
     model = make_model(experiment)
     model.load_state_dict(checkpoint.model)
     eval_config = merge(EvalConfig(), path_overrides(args, EVAL_FLAGS))
@@ -307,8 +315,10 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "suite",
-        choices=["world", "learning", "throughput"],
-        help="world: scenes, renders, steps, cache; learning: context grid, policy inference, learner updates;"
+        choices=["world", "states", "learning", "throughput", "startup"],
+        help="world: scenes, renders, steps, cache; states: the box pass's cost and its agreement with 400x300"
+        " renders; learning: context grid, policy inference, learner updates; startup: the main command on an"
+        " empty cache, seconds to the first learned frames;"
         " throughput: the learner and actors as processes",
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
@@ -359,6 +369,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
     p.add_argument("--out-dir", default="runs/eval", help="results.jsonl, table.md, pictures/")
     p.add_argument("--cache-dir", help="scene cache folder (default: this host's; 'none' disables it)")
+    p.add_argument(
+        "--box-pass", choices=BOX_PASSES, help="observe with this box pass instead of the run's (e.g. the reference)"
+    )
 
 
 def _cluster_args(p: argparse.ArgumentParser) -> None:

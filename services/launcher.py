@@ -1,8 +1,11 @@
 """The local cluster: what `ctxnav cluster` (the README's main command) starts and watches.
 
-It renders the train and test scenes into the cache first (in parallel, with progress), writes
-the run config, then starts the learner (the rendezvous peer on 127.0.0.1), the actors and the
-evaluator as processes from their config objects (`ctxnav.services.processes`), all Zenoh peers
+It renders nothing up front: each actor observes its train scenes as its rotating pool first
+needs them (and caches them on this host), the evaluator its evaluation scenes in its own niced
+process, so learning starts within seconds on an empty cache (`ctxnav precompute` warms a cache
+ahead of time, optionally). It writes previews of a few train scenes and the run config, then
+starts the learner (the rendezvous peer on 127.0.0.1), the actors and the evaluator as processes
+from their config objects (`ctxnav.services.processes`), all Zenoh peers
 over loopback with multicast scouting off. It lists the actors for Prometheus (a targets file in
 the run dir), prints where the metrics and reports are, shows a status line scraped from the
 learner's /metrics, and on Ctrl-C (or SIGTERM, or the learner finishing its frame budget) stops
@@ -27,12 +30,12 @@ from ctxnav.services.evaluator.service import EvaluatorServiceConfig
 from ctxnav.services.learner.service import LearnerServiceConfig
 from ctxnav.services.processes import ServiceProcess, scrape, start_service
 from ctxnav.storage import write_image, write_json
-from ctxnav.world.precompute import precompute
 from ctxnav.world.preview import scene_preview
 from ctxnav.world.scene import Scene
 
 LEARNER_METRICS, EVALUATOR_METRICS, FIRST_ACTOR_METRICS = 9100, 9102, 9110  # as deploy/prometheus.yml scrapes
 ACTOR_TARGETS = "prometheus-actors.json"  # in the run dir; deploy/prometheus.yml reads runs/local/'s (file_sd_configs)
+PREVIEWS_PER_ROOM = 2  # train scenes per room type previewed before the services start (about 0.3 s each)
 
 
 @dataclass(frozen=True)
@@ -43,7 +46,6 @@ class ClusterConfig:
     zenoh_port: int = 7447  # the learner's loopback endpoint port
     eval_every_frames: int = 500_000  # learned frames between evaluations
     validation: bool = False  # the evaluator also runs the validation scenes and keeps eval/best.pt
-    workers: int = os.cpu_count() or 1  # processes for the scene precompute
     max_seconds: float | None = None  # stop the cluster after this long (None: at the frame budget, or Ctrl-C)
     status_seconds: float = 10.0  # seconds between status lines
 
@@ -56,16 +58,13 @@ def write_actor_targets(path: Path, ports: list[int]) -> None:
     write_json(path, [{"targets": [f"127.0.0.1:{p}" for p in ports], "labels": {"host": "local"}}])
 
 
-def prepare(experiment: ExperimentConfig, run_dir: Path, workers: int, validation: bool = False) -> None:
-    """Scene caches for every scene the run touches, and a preview of each train scene."""
-    train = experiment.scene_ids()
-    held_out = ("test", "validation") if validation else ("test",)
-    evaluated = [scene for split in held_out for scene in experiment.scene_ids(split)]
-    if experiment.world.cache_dir:
-        precompute(train + evaluated, experiment.world, workers=workers)
-    for room, index in train:
-        scene = Scene(room, index, experiment.world)
-        write_image(run_dir / "previews" / f"{scene.name}.png", scene_preview(scene))
+def write_previews(experiment: ExperimentConfig, run_dir: Path) -> None:
+    """A preview image of the first few train scenes of each room type (renders only their views)."""
+    ids = experiment.scene_ids()
+    for room in experiment.room_types:
+        for _, index in [i for i in ids if i[0] == room][:PREVIEWS_PER_ROOM]:
+            scene = Scene(room, index, experiment.world)
+            write_image(run_dir / "previews" / f"{scene.name}.png", scene_preview(scene))
 
 
 def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, object]]:
@@ -107,8 +106,8 @@ def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, 
 def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
     run_dir = Path(config.run_dir)
     logs = run_dir / "logs"
-    print(f"preparing {len(experiment.scene_ids())} train scenes and their test scenes", file=sys.stderr)
-    prepare(experiment, run_dir, config.workers, config.validation)
+    print(f"{len(experiment.scene_ids())} train scenes; actors observe them as they first need them", file=sys.stderr)
+    write_previews(experiment, run_dir)
     experiment_file = write_json(run_dir / "experiment.json", to_dict(experiment))
     endpoint = f"tcp/127.0.0.1:{config.zenoh_port}"
     actors = config.actors if config.actors is not None else max(1, (os.cpu_count() or 2) - 1)

@@ -3,8 +3,10 @@ cost of each stage per frame, and the memory of an actor process.
 
 The cluster runs as real processes on Zenoh over loopback (learner + N actors, evaluator idle:
 not started), started from their configs as the launcher starts them, `ours_grid` on two kitchen
-train scenes at the default 400x300 with warm caches. The stages run the actors' own acting
-agent (`ctxnav.experiment.build_agent`) in one process.
+train scenes at the default 400x300 with warm caches. A cold run starts one actor on an empty
+cache with the ten kitchen train scenes: it renders each as its pool first loads it, and the
+frames/s it reports are those of an actor that renders while it acts. The stages run the
+actors' own acting agent (`ctxnav.experiment.build_agent`) in one process.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import os
 import queue
 import tempfile
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -37,6 +41,7 @@ EXPERIMENT = ExperimentConfig(
     model=ModelConfig(name="ours_grid"),
     world=WorldConfig(cache_dir=str(default_cache_dir())),
 )
+COLD_EXPERIMENT = replace(EXPERIMENT, scene_indices=None)  # the ten kitchen train scenes
 
 
 def _rss_mb(pid: int) -> float:
@@ -47,16 +52,22 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def end_to_end(actors: int, seconds: float, warmup: float) -> dict:
-    """Learner + `actors` actor processes; frames/s the learner learned from, after warm-up."""
+def end_to_end(actors: int, seconds: float, warmup: float, cold: bool = False) -> dict:
+    """Learner + `actors` actor processes; frames/s the learner learned from, after warm-up. `cold`:
+    the actors start on an empty cache (COLD_EXPERIMENT) and are measured from their first frame."""
     zport, lport = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     with tempfile.TemporaryDirectory() as tmp:
+        cache = str(Path(tmp) / "cache") if cold else None  # None: this host's warm cache
         learner = LearnerServiceConfig(listen=(endpoint,), metrics_port=lport, checkpoint_dir=tmp)
-        procs = [start_service("learner", learner, tmp, experiment=EXPERIMENT)]
+        start = time.monotonic()
+        procs = [start_service("learner", learner, tmp, experiment=COLD_EXPERIMENT if cold else EXPERIMENT)]
         procs += [
             start_service(
-                "actor", ActorServiceConfig(connect=(endpoint,), actor_id=f"bench-{i}"), tmp, name=f"actor-{i}"
+                "actor",
+                ActorServiceConfig(connect=(endpoint,), actor_id=f"bench-{i}", cache_dir=cache),
+                tmp,
+                name=f"actor-{i}",
             )
             for i in range(actors)
         ]
@@ -69,6 +80,7 @@ def end_to_end(actors: int, seconds: float, warmup: float) -> dict:
                 except OSError:
                     pass
                 time.sleep(0.5)
+            first_frames_s = time.monotonic() - start
             time.sleep(warmup)
             f0, t0 = scrape(lport).get("ctxnav_env_frames_total", 0.0), time.monotonic()
             time.sleep(seconds)
@@ -82,6 +94,8 @@ def end_to_end(actors: int, seconds: float, warmup: float) -> dict:
                 p.wait(timeout=60)
     return {
         "actors": actors,
+        "cache": "cold" if cold else "warm",
+        "first_frames_s": first_frames_s,
         "frames_per_s": (f1 - f0) / (t1 - t0),
         "seconds": t1 - t0,
         "actor_rss_mb": float(np.mean(rss)),
@@ -160,7 +174,7 @@ def run(quick: bool = False) -> dict:
     seconds, warmup = (15.0, 10.0) if quick else (40.0, 20.0)
     return {
         "stages": stages(50 if quick else 200),
-        "end_to_end": [end_to_end(n, seconds, warmup) for n in (1, 2)],
+        "end_to_end": [end_to_end(n, seconds, warmup) for n in (1, 2)] + [end_to_end(1, 2 * seconds, 0, cold=True)],
         "grid": GridConfig().size,
     }
 
@@ -182,7 +196,8 @@ def table(result: dict) -> str:
     lines += ["", "end to end (learner + actors as processes, evaluator idle):"]
     for e in result["end_to_end"]:
         lines.append(
-            f"  {e['actors']} actor(s): {e['frames_per_s']:.0f} frames/s learned from;"
+            f"  {e['actors']} actor(s), {e['cache']} cache: {e['frames_per_s']:.0f} frames/s learned from"
+            f" over {e['seconds']:.0f} s; first frames after {e['first_frames_s']:.1f} s;"
             f" actor RSS {e['actor_rss_mb']:.0f} MB, learner RSS {e['learner_rss_mb']:.0f} MB"
         )
     return "\n".join(lines)

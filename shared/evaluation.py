@@ -69,6 +69,8 @@ class EvalConfig:
     seed: int = 0  # fixes the episode list and the policy's action sampling
     num_envs: int = 16
     pictures: int = 2  # episodes drawn per split and mode
+    known_scenes: int = 10  # train scenes per room type in the known-scenes split: the first of the pool
+    # (the paper's 10), so a pool of hundreds is not all evaluated
 
     def __post_init__(self) -> None:
         for name in self.splits:
@@ -76,6 +78,8 @@ class EvalConfig:
                 raise ValueError(f"eval.splits: unknown split {name!r}; allowed: {', '.join(SPLITS)}")
         if self.episodes_per_pair < 1:
             raise ValueError(f"eval.episodes_per_pair must be >= 1, got {self.episodes_per_pair}")
+        if self.known_scenes < 1:
+            raise ValueError(f"eval.known_scenes must be >= 1, got {self.known_scenes}")
 
 
 class EvaluationSuite:
@@ -89,7 +93,8 @@ class EvaluationSuite:
     def _scene_set(self, which: str) -> tuple[list[Scene], AgentInputs]:
         if which not in self._scenes:
             exp = self.experiment
-            scenes = build_scenes(exp, exp.scene_ids(which))
+            per_room = self.config.known_scenes if which == "train" else None
+            scenes = build_scenes(exp, exp.scene_ids(which, per_room))
             self._scenes[which] = (scenes, load_inputs(exp, scenes))
         return self._scenes[which]
 

@@ -23,6 +23,7 @@ from ctxnav.models.policies import ModelConfig, build_model
 from ctxnav.progress import Progress
 from ctxnav.world.cache import resolve_cache_dir
 from ctxnav.world.classes import ROOM_TYPES, check_room_type, get_class
+from ctxnav.world.pool import PoolConfig, ScenePool
 from ctxnav.world.rooms import Splits
 from ctxnav.world.scene import Scene, WorldConfig
 from ctxnav.world.task import EpisodeSampler, TaskConfig
@@ -37,6 +38,7 @@ class ExperimentConfig:
     targets: str | tuple[str, ...] = "known"  # "known"/"unseen" (paper lists) or explicit class names
     splits: Splits = field(default_factory=Splits)
     world: WorldConfig = field(default_factory=WorldConfig)
+    pool: PoolConfig = field(default_factory=PoolConfig)  # how each actor rotates through the train scenes
     task: TaskConfig = field(default_factory=lambda: TaskConfig(max_steps=200))  # public code's training cap
     grid: GridConfig = field(default_factory=GridConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -54,13 +56,16 @@ class ExperimentConfig:
                 get_class(name)
         if self.num_envs < 1:
             raise ValueError(f"experiment.num_envs must be >= 1, got {self.num_envs}")
+        if self.scene_indices is not None:
+            self.splits.check_train(tuple(self.scene_indices), "experiment.scene_indices")
 
-    def scene_ids(self, split: str = "train") -> list[tuple[str, int]]:
-        """(room, index) of every scene of `split` in the run's room types; the train scenes are
-        `scene_indices` when given (an explicit list overrides the split's)."""
+    def scene_ids(self, split: str = "train", per_room: int | None = None) -> list[tuple[str, int]]:
+        """(room, index) of every scene of `split` in the run's room types (the first `per_room` of
+        each, if given); the train scenes are `scene_indices` when given (an explicit list
+        overrides the split's)."""
         explicit = split == "train" and self.scene_indices is not None
         indices = self.scene_indices if explicit else tuple(self.splits.indices(split))
-        return [(room, i) for room in self.room_types for i in indices]
+        return [(room, i) for room in self.room_types for i in tuple(indices)[:per_room]]
 
     def target_lists(self) -> str | dict[str, tuple[str, ...]]:
         """The sampler's target argument: a paper list name, or the same classes in every room."""
@@ -81,9 +86,21 @@ class AgentInputs:
 
     cosine: np.ndarray | None  # (C, C) class similarities, for the context grid
     target_vectors: np.ndarray | None  # (C, E) word vectors, for the Baseline's target branch
-    features: dict[str, np.ndarray] | None  # scene name -> (states, D) CNN features
+    features: dict[str, np.ndarray] | None  # scene name -> (states, D) CNN features, of the scenes held
     feature_dim: int
     embedding_dim: int
+    extractor: FeatureExtractor | None = None  # makes `features` for scenes as they are added
+    cache_dir: str | None = None  # where the features are cached
+
+    def add_scene(self, scene: Scene) -> None:
+        """The scene's CNN features, if the model looks at them (cached per scene on disk)."""
+        if self.extractor is not None and self.features is not None:
+            progress = Progress(scene.num_states, f"features {scene.name}", unit="states")
+            self.features[scene.name] = scene_features(scene, self.extractor, self.cache_dir, progress)
+
+    def drop_scene(self, scene: Scene) -> None:
+        if self.features is not None:
+            self.features.pop(scene.name, None)
 
 
 def build_scenes(config: ExperimentConfig, scene_ids: list[tuple[str, int]] | None = None) -> list[Scene]:
@@ -96,8 +113,9 @@ def build_scenes(config: ExperimentConfig, scene_ids: list[tuple[str, int]] | No
 
 
 def load_inputs(config: ExperimentConfig, scenes: list[Scene]) -> AgentInputs:
+    """Embeddings and, for `scenes` (more can be added later), CNN features."""
     spec = config.model.spec
-    cosine = vectors = features = None
+    cosine = vectors = extractor = None
     feature_dim, embedding_dim = config.model.feature_dim, config.model.embedding_dim
     if spec.grid or spec.target_embedding:
         embedding = load_embedding(config.embedding)
@@ -106,11 +124,12 @@ def load_inputs(config: ExperimentConfig, scenes: list[Scene]) -> AgentInputs:
     if spec.features:
         extractor = FeatureExtractor(config.features)
         feature_dim = extractor.dim
-        features = {}
-        for scene in scenes:
-            progress = Progress(scene.num_states, f"features {scene.name}", unit="states")
-            features[scene.name] = scene_features(scene, extractor, config.world.cache_dir, progress)
-    return AgentInputs(cosine, vectors, features, feature_dim, embedding_dim)
+    inputs = AgentInputs(
+        cosine, vectors, {} if spec.features else None, feature_dim, embedding_dim, extractor, config.world.cache_dir
+    )
+    for scene in scenes:
+        inputs.add_scene(scene)
+    return inputs
 
 
 def model_config(config: ExperimentConfig, inputs: AgentInputs | None = None) -> ModelConfig:
@@ -143,26 +162,39 @@ def make_sampler(
     )
 
 
+def make_pool(config: ExperimentConfig, inputs: AgentInputs) -> ScenePool:
+    """The run's train scenes as a rotating working set, whose scenes' inputs follow it."""
+    return ScenePool(
+        config.scene_ids(),
+        config.world,
+        config.target_lists(),
+        config.task,
+        config.pool,
+        seed=config.seed,
+        on_load=inputs.add_scene,
+        on_evict=inputs.drop_scene,
+    )
+
+
 @dataclass
 class ActingAgent:
-    """What acts in a run: the train scenes, their model inputs, the model, episode slots fed by the
-    sampler, and the collector that cuts their steps into rollouts."""
+    """What acts in a run: model inputs, the model, episode slots fed by the rotating pool of train
+    scenes, and the collector that cuts their steps into rollouts."""
 
-    scenes: list[Scene]
     inputs: AgentInputs
     model: nn.Module
-    sampler: EpisodeSampler
+    pool: ScenePool
     vec: VecSearch
     collector: RolloutCollector
 
 
 def build_agent(config: ExperimentConfig) -> ActingAgent:
     """The acting agent of `config` on its train scenes: `config.num_envs` slots, seeded by `config.seed`
-    (an actor passes its own seed and slot count in the config)."""
-    scenes = build_scenes(config)
-    inputs = load_inputs(config, scenes)
+    (an actor passes its own seed and slot count in the config). Scenes are observed as the pool
+    first needs them, not up front."""
+    inputs = load_inputs(config, [])
     model = make_model(config, inputs)
-    sampler = make_sampler(config, scenes)
-    vec = make_vec(config, inputs, sampler.sample, config.num_envs)
+    pool = make_pool(config, inputs)
+    vec = make_vec(config, inputs, pool.sample, config.num_envs)
     collector = RolloutCollector(vec, model, config.learner.rollout_length, seed=config.seed)
-    return ActingAgent(scenes, inputs, model, sampler, vec, collector)
+    return ActingAgent(inputs, model, pool, vec, collector)

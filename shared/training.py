@@ -21,12 +21,7 @@ from pathlib import Path
 import torch
 
 from ctxnav.config import to_dict
-from ctxnav.experiment import (
-    ExperimentConfig,
-    build_agent,
-    make_sampler,
-    make_vec,
-)  # fmt: skip
+from ctxnav.experiment import ExperimentConfig, build_agent, build_scenes, make_sampler, make_vec
 from ctxnav.learning.checkpoint import CheckpointDir
 from ctxnav.learning.evaluate import run_episodes
 from ctxnav.learning.learner import Learner
@@ -62,7 +57,7 @@ def train_local(
     end on `eval_episodes` fixed episodes per (scene, target) with the paper's 300-step limit."""
     torch.set_num_threads(1)  # small networks: one thread is fastest and leaves cores to others
     agent = build_agent(config)
-    model, scenes, inputs = agent.model, agent.scenes, agent.inputs
+    model, inputs = agent.model, agent.inputs
     learner = Learner(model, config.learner)
     out = Path(run_dir) if run_dir else None
     if out:
@@ -108,6 +103,9 @@ def train_local(
     final = None
     if eval_episodes:
         eval_task = replace(config.task, max_steps=TaskConfig().max_steps)
+        scenes = build_scenes(config)  # every train scene, not just the pool's working set
+        for scene in scenes:
+            inputs.add_scene(scene)
         eval_sampler = make_sampler(config, scenes, task=eval_task)
         episodes_list = eval_sampler.fixed_episodes(eval_episodes, seed=config.seed)
         results = run_episodes(
@@ -125,6 +123,6 @@ def train_local(
     if out:
         checkpoint = CheckpointDir(out / "checkpoints").save(learner.checkpoint(to_dict(config)))
         if curve:
-            title = f"{config.model.name}: {', '.join(s.name for s in scenes)}"
+            title = f"{config.model.name}: {len(config.scene_ids())} train scenes ({', '.join(config.room_types)})"
             write_image(out / "curve.png", curve_image(curve, title))
     return TrainResult(learner.frames, time.monotonic() - start, episodes, curve, final, checkpoint)

@@ -32,6 +32,8 @@ def test_other_settings_never_reuse_a_cache(world):
     Scene("bathroom", 2, world).ensure_observed()
     for other in (
         replace(world, render=RenderConfig(width=96, height=72, vertical_fov=70.0)),
+        replace(world, render=replace(world.render, box_pass="direct")),  # the box pass is part of the key
+        replace(world, render=replace(world.render, box_resolution=1.0)),
         replace(world, navigation=NavigationConfig(grid_step=0.25)),
     ):
         scene = Scene("bathroom", 2, other)

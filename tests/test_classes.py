@@ -59,7 +59,7 @@ def test_splits_follow_the_paper():
     assert list(s.indices("test")) == list(range(25, 30))
     assert list(Splits(train_scenes=20).indices("train")) == list(range(20))
     with pytest.raises(ValueError, match="splits.train_scenes"):
-        Splits(train_scenes=21)
+        Splits(train_scenes=0)
     with pytest.raises(ValueError, match="unknown split 'dev'"):
         s.indices("dev")
     assert set(ROOMS) == set(ROOM_TYPES)

@@ -173,7 +173,7 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
     run_dir = tmp_path / "runs" / "local"
     env = {**os.environ, "CTXNAV_CACHE": str(tmp_path / "cache"), "PYTHONUNBUFFERED": "1"}
     err_path = tmp_path / "cluster.err"
-    cmd = [sys.executable, "-m", "ctxnav.services.cli", "cluster", "--actors", "1", "--workers", "2"]
+    cmd = [sys.executable, "-m", "ctxnav.services.cli", "cluster", "--actors", "1"]
     # --eval-every-frames 2000: the evaluator reports soon and is evaluating again when Ctrl-C comes
     cmd += ["--zenoh-port", str(free_port()), "--eval-every-frames", "2000", "--max-seconds", "240", *EXPERIMENT]
     with open(err_path, "w") as err:
@@ -212,7 +212,7 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
 
         expected = ["ctxnav.services.actor", "ctxnav.services.evaluator", "ctxnav.services.learner"]
         wait_for(f"the cluster's services to be {expected}", lambda: services() == expected, timeout=10)
-        started = children(cluster.pid)  # the services, and multiprocessing's resource tracker (precompute)
+        started = children(cluster.pid)  # the services
         # file-based discovery: the targets file lists exactly the actor started, and Prometheus
         # reads it (8 static + 1 discovered) but scrapes 9110, listed in both, once
         targets_file = run_dir / ACTOR_TARGETS
@@ -262,7 +262,8 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
             if name == "split":
                 assert set(answer["data"]) == splits
         assert (run_dir / "eval" / "table.md").exists()
-        # the services used the scenes the launcher prepared (same settings: one cache file per scene)
+        # on an empty cache, with no precompute step, the actor and the evaluator observed and cached the
+        # scenes they use (one file per scene: both used the same settings)
         cached = sorted(p.name.split("-")[0] for p in (tmp_path / "cache").glob("*.npz"))
         assert cached == ["bathroom_001", *(f"bathroom_{i:03d}" for i in range(25, 30))], cached
 

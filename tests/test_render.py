@@ -1,6 +1,7 @@
 import hashlib
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -66,14 +67,52 @@ def test_depth_is_metric_and_segmentation_maps_to_instances():
 
 def test_each_state_is_rendered_at_most_once(small_world):
     scene = Scene("bathroom", 3, small_world)
+    per_position = scene.num_states // scene.graph.num_positions
+    for _ in range(3):
+        for s in (0, 5, 9, per_position + 1):
+            scene.boxes(s)
+    assert scene.renders == 2 * per_position  # one cube pass observes every state at its position
+    direct = Scene("bathroom", 3, replace(small_world, render=replace(small_world.render, box_pass="direct")))
     for _ in range(3):
         for s in (0, 5, 9):
-            scene.boxes(s)
-    assert scene.renders == 3
+            direct.boxes(s)
+    assert direct.renders == 3
+
+
+def test_the_cube_pass_sees_what_the_direct_views_see(small_world):
+    """The cube pass resamples six faces into every view: at the frame's own angular resolution its
+    instance maps match direct renders except along object edges."""
+    render = replace(small_world.render, box_resolution=1.0)
+    r = Renderer(render)
+    scene = Scene("living_room", 2, replace(small_world, render=render))
+    r.build(scene.layout)
+    yaws, pitches = tuple(45.0 * h for h in range(8)), scene.graph.config.pitches
+    agreement = []
+    for position in (0, scene.graph.num_positions // 2):
+        x, y = scene.graph.positions[position]
+        maps = r.render_position(float(x), float(y), yaws, pitches)
+        assert maps.shape == (len(yaws) * len(pitches), render.height, render.width)
+        for k in (0, 4, 13, 23):  # (heading, pitch) = (0, -30), (1, 0), (4, 0), (7, +30)
+            direct = r.render(float(x), float(y), yaws[k // 3], pitches[k % 3]).instance
+            agreement.append((maps[k] == direct).mean())
+            assert agreement[-1] > 0.96, (position, k)  # at 160x120 edges are a few % of the pixels
+    assert np.mean(agreement) > 0.975
+    r.close()
+
+
+def test_a_cube_pass_finds_a_box_straight_ahead_and_none_behind():
+    lay = box_room(4.0, 4.0, [(2.8, 1.6, 3.2, 2.4)])
+    cfg = RenderConfig(width=64, height=48, camera_height=0.5)
+    r = Renderer(cfg)
+    r.build(lay)
+    maps = r.render_position(2.0, 2.0, (0.0, 180.0), (0.0,))
+    cy, cx = cfg.height // 2, cfg.width // 2
+    assert maps[0, cy, cx] == 0 and maps[1, cy, cx] == -1
+    r.close()
 
 
 def test_boxes_are_consistent_with_the_view(small_world):
-    scene = Scene("bedroom", 1, small_world)
+    scene = Scene("bedroom", 1, replace(small_world, render=replace(small_world.render, box_pass="direct")))
     for s in range(0, scene.num_states, 97):
         view = scene.view(s)
         for row in scene.boxes(s):
@@ -88,6 +127,10 @@ def test_render_config_errors_name_the_field():
         RenderConfig(width=4)
     with pytest.raises(ValueError, match="render.vertical_fov"):
         RenderConfig(vertical_fov=0)
+    with pytest.raises(ValueError, match="render.box_pass must be one of cube, direct"):
+        RenderConfig(box_pass="raytrace")
+    with pytest.raises(ValueError, match="render.box_resolution"):
+        RenderConfig(box_resolution=0.0)
     assert WorldConfig().render.width == 400
 
 

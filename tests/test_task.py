@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from ctxnav.world.classes import ROOM_TYPES
-from ctxnav.world.navigation import ACTIONS, DONE
+from ctxnav.world.navigation import ACTIONS, DONE, HEADINGS
+from ctxnav.world.render import Renderer
 from ctxnav.world.rooms import get_room
 from ctxnav.world.scene import Scene
 from ctxnav.world.task import (
@@ -113,6 +114,18 @@ def test_starts_are_level_reachable_and_not_visible(bathroom):
         assert not ep.target_map.visible[ep.start] and ep.shortest > 1
 
 
+def _instance_map(scene: Scene, state: int) -> np.ndarray:
+    """The instance map the scene's boxes of `state` were read from: its position's cube pass."""
+    renderer = Renderer(scene.config.render)
+    renderer.build(scene.layout)
+    position, heading, pitch = scene.graph.decompose(state)
+    x, y = scene.graph.positions[position]
+    yaws, pitches = tuple(45.0 * h for h in range(HEADINGS)), scene.graph.config.pitches
+    maps = renderer.render_position(float(x), float(y), yaws, pitches)
+    renderer.close()
+    return maps[heading * len(pitches) + pitch]
+
+
 @pytest.mark.parametrize("room", ROOM_TYPES)
 def test_targets_listed_for_a_scene_are_visible_and_reachable(room, small_world):
     scene = Scene(room, 0, small_world)
@@ -126,13 +139,13 @@ def test_targets_listed_for_a_scene_are_visible_and_reachable(room, small_world)
     for _, tmap, starts in sampler.tasks + unseen.tasks:
         assert tmap.visible.any() and len(starts) > 0
         assert (tmap.distance[starts] > 0).all()
-        # check visibility independently from the raw view of one visible state
+        # check visibility independently from the raw instance map (the box pass's) of one visible state
         s = int(np.flatnonzero(tmap.visible)[0])
-        view = scene.view(s)
+        instance = _instance_map(scene, s)
         ok = False
         for inst in scene.layout.instances:
             if inst.cls == tmap.target:
-                pixels = int((view.instance == inst.index).sum())
+                pixels = int((instance == inst.index).sum())
                 ok |= pixels >= CFG.min_target_pixels and scene.distances[positions[s], inst.index] <= 1.0
         assert ok
     for scene_name, _target, reason in sampler.dropped + unseen.dropped:

@@ -52,6 +52,9 @@ class VecSearch:
         self.grids = GridStack(num_envs, history, grid.size) if spec.grid else None
         dim = next(iter(features.values())).shape[1] if spec.features and features else 0
         self.feature_stack = np.zeros((num_envs, history, dim), np.float32) if spec.features else None
+        # Each slot keeps its scene's feature array, so a scene that leaves `features` (a rotating
+        # pool evicted it) still serves the episode running there.
+        self.slot_features: list[np.ndarray | None] = [None] * num_envs
         self.episodes: list[SearchEpisode | None] = [None] * num_envs
         self.similarity: list[np.ndarray | None] = [None] * num_envs
         self.target_ids = np.zeros(num_envs, dtype=np.int64)
@@ -85,7 +88,8 @@ class VecSearch:
             self.similarity[i] = target_similarity(self.cosine, ep.target_map.class_id, self.spec.with_context)
             self.grids.reset(i, self._grid(i))
         if self.feature_stack is not None:
-            self.feature_stack[i] = self.features[ep.scene.name][ep.state]
+            self.slot_features[i] = self.features[ep.scene.name]
+            self.feature_stack[i] = self.slot_features[i][ep.state]
 
     def _advance(self, i: int) -> None:
         if self.grids is not None:
@@ -93,7 +97,7 @@ class VecSearch:
         if self.feature_stack is not None:
             ep = self.episodes[i]
             self.feature_stack[i, :-1] = self.feature_stack[i, 1:]
-            self.feature_stack[i, -1] = self.features[ep.scene.name][ep.state]
+            self.feature_stack[i, -1] = self.slot_features[i][ep.state]
 
     def observe(self) -> dict[str, np.ndarray]:
         """The current inputs of every slot, (K, ...) arrays (copies)."""

@@ -13,9 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ctxnav.progress import Progress
+from ctxnav.world.navigation import HEADINGS
 from ctxnav.world.scene import Scene, WorldConfig
 
-CHUNK_STATES = 64  # states per work item: small enough to balance, large enough to amortise IPC
+CHUNK_STATES = 64  # about this many states per work item: small enough to balance, large enough to
+# amortise IPC; rounded up to whole positions, which the cube pass renders together
 
 _worker_scenes: dict[tuple[str, int], Scene] = {}
 
@@ -56,10 +58,12 @@ def precompute(
             reports.append(PrecomputeReport(scene.name, scene.num_states, False))
         else:
             todo[(room, index)] = scene
+    per_position = HEADINGS * len(config.navigation.pitches)
+    chunk = -(-CHUNK_STATES // per_position) * per_position
     jobs = [
-        (room, index, config, a, min(a + CHUNK_STATES, sc.num_states))
+        (room, index, config, a, min(a + chunk, sc.num_states))
         for (room, index), sc in todo.items()
-        for a in range(0, sc.num_states, CHUNK_STATES)
+        for a in range(0, sc.num_states, chunk)
     ]
     total = sum(sc.num_states for sc in todo.values())
     progress = Progress(total, "precompute", unit="states") if show_progress and total else None

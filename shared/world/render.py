@@ -1,5 +1,13 @@
 """Builds a layout in PyBullet and renders first-person views with TinyRenderer.
 
+Two ways to see a state. `Renderer.render` draws one view (RGB, depth, instance map) at the
+frame size: the paper's 400x300 reference. `Renderer.render_position` makes the instance maps
+(hence the boxes) of every heading and pitch at one position from a *cube pass*: all of a position's
+views share one eye point and differ only by a rotation, so six square faces rendered once (at
+`box_resolution` of the frame's angular resolution) are resampled into each view through a fixed
+look-up table. That is exact up to the sampling at object edges and about ten times cheaper a
+state than rendering each view; docs/benchmarks.md measures how well its boxes agree.
+
 One PyBullet client per process (`p.DIRECT`): the GIL is held while rendering, so threads do
 not scale, processes do. A renderer rebuilds its client with resetSimulation when it switches
 scenes, because removing bodies does not free the visual shapes they were made from.
@@ -8,6 +16,7 @@ scenes, because removing bodies does not free the visual shapes they were made f
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from dataclasses import asdict, dataclass
 
@@ -17,6 +26,16 @@ import pybullet as p
 from ctxnav.world.layout import SceneLayout
 
 WALL_THICKNESS = 0.05  # metres, outside the room's interior
+BOX_PASSES = ("cube", "direct")
+# The six cube faces as (viewing axis, up): four around the horizon, then up and down.
+CUBE_FACES = (
+    ((1, 0, 0), (0, 0, 1)),
+    ((0, 1, 0), (0, 0, 1)),
+    ((-1, 0, 0), (0, 0, 1)),
+    ((0, -1, 0), (0, 0, 1)),
+    ((0, 0, 1), (-1, 0, 0)),
+    ((0, 0, -1), (1, 0, 0)),
+)
 
 
 @dataclass(frozen=True)
@@ -33,6 +52,11 @@ class RenderConfig:
     ambient: float = 0.6  # TinyRenderer's ambient coefficient: rooms are evenly lit indoors
     diffuse: float = 0.45
     specular: float = 0.05
+    box_pass: str = "cube"  # how boxes, depth and instance maps are made: "cube" (six faces a position,
+    # resampled into each view, about 10x cheaper) or "direct" (each view rendered: the reference);
+    # RGB frames are always rendered directly
+    box_resolution: float = 0.5  # the cube pass's angular resolution relative to the frame's: 0.5 samples
+    # like a 200x150 view at 400x300 (faces of 150 pixels), 1.0 like the frame itself
 
     def __post_init__(self) -> None:
         if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
@@ -41,6 +65,17 @@ class RenderConfig:
             raise ValueError(f"render.vertical_fov must be in [10, 150] degrees, got {self.vertical_fov}")
         if not 0.0 < self.near < self.far:
             raise ValueError(f"render.near must be in (0, render.far), got {self.near} / {self.far}")
+        if self.box_pass not in BOX_PASSES:
+            raise ValueError(f"render.box_pass must be one of {', '.join(BOX_PASSES)}, got {self.box_pass!r}")
+        if not 0.1 <= self.box_resolution <= 2.0:
+            raise ValueError(f"render.box_resolution must be in [0.1, 2.0], got {self.box_resolution}")
+
+    @property
+    def cube_face(self) -> int:
+        """Pixels a side of a cube face: a 90-degree face sampled at `box_resolution` of the frame's
+        vertical focal length (height / 2 / tan(fov / 2) pixels per unit of image plane)."""
+        focal = self.height / 2 / math.tan(math.radians(self.vertical_fov) / 2)
+        return max(8, round(2 * focal * self.box_resolution))
 
     def key(self) -> dict:
         return asdict(self)
@@ -56,6 +91,51 @@ class View:
     instance: np.ndarray
 
 
+class Reprojection:
+    """For every (yaw, pitch) view at a position: which cube-face pixel each frame pixel sees."""
+
+    def __init__(self, config: RenderConfig, yaws: tuple[float, ...], pitches: tuple[float, ...]) -> None:
+        w, h, face = config.width, config.height, config.cube_face
+        t = math.tan(math.radians(config.vertical_fov) / 2)
+        # Pixel centres on the image plane at unit distance, as OpenGL's projection places them.
+        u = (2 * (np.arange(w) + 0.5) / w - 1) * t * w / h
+        v = (1 - 2 * (np.arange(h) + 0.5) / h) * t
+        uu, vv = np.meshgrid(u, v)
+        axes = np.array([a for a, _ in CUBE_FACES], dtype=np.float64)
+        ups = np.array([up for _, up in CUBE_FACES], dtype=np.float64)
+        rights = np.cross(axes, ups)
+        views = [(y, p) for y in yaws for p in pitches]
+        self.index = np.zeros((len(views), h * w), dtype=np.int32)
+        for k, (yaw, pitch) in enumerate(views):
+            forward, right, up = _camera_basis(yaw, pitch)
+            rays = (forward + uu[..., None] * right + vv[..., None] * up).reshape(-1, 3)
+            along = rays @ axes.T  # (pixels, 6): the ray's component on each face axis
+            f = np.argmax(along, axis=1)
+            a = along[np.arange(len(rays)), f]  # > 0: the face the ray leaves the cube through
+            col = np.clip(((np.einsum("ij,ij->i", rays, rights[f]) / a + 1) / 2 * face).astype(np.int64), 0, face - 1)
+            row = np.clip(((1 - np.einsum("ij,ij->i", rays, ups[f]) / a) / 2 * face).astype(np.int64), 0, face - 1)
+            self.index[k] = (f * face + row) * face + col
+
+    def views(self, faces: np.ndarray) -> np.ndarray:
+        """(views, H*W) maps resampled from the faces' (6, F, F) maps."""
+        return faces.ravel()[self.index]
+
+
+@functools.lru_cache(maxsize=8)
+def reprojection(config: RenderConfig, yaws: tuple[float, ...], pitches: tuple[float, ...]) -> Reprojection:
+    """One table per setting and process (about 0.1 s to build, 1 MB per view at 400x300)."""
+    return Reprojection(config, yaws, pitches)
+
+
+def _camera_basis(yaw_deg: float, pitch_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(forward, right, up) unit vectors of a camera looking along yaw (from +x, counter-clockwise)
+    tilted by pitch (positive up), with the world's z up."""
+    yaw, pitch = math.radians(yaw_deg), math.radians(pitch_deg)
+    forward = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
+    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+    return forward, right, np.cross(right, forward)
+
+
 class Renderer:
     """Owns one PyBullet client and renders views of the scene currently built in it."""
 
@@ -65,6 +145,9 @@ class Renderer:
         self._uid_to_instance = np.zeros(1, dtype=np.int32)
         self._projection = p.computeProjectionMatrixFOV(
             config.vertical_fov, config.width / config.height, config.near, config.far, physicsClientId=self.client
+        )
+        self._cube_projection = p.computeProjectionMatrixFOV(
+            90.0, 1.0, config.near, config.far, physicsClientId=self.client
         )
         self.layout: SceneLayout | None = None
 
@@ -117,19 +200,31 @@ class Renderer:
         """The view from (x, y) at camera height, looking along yaw (from +x, counter-clockwise)
         tilted by pitch (positive up)."""
         cfg = self.config
-        yaw, pitch = math.radians(yaw_deg), math.radians(pitch_deg)
-        eye = [x, y, cfg.camera_height]
-        target = [
-            x + math.cos(pitch) * math.cos(yaw),
-            y + math.cos(pitch) * math.sin(yaw),
-            cfg.camera_height + math.sin(pitch),
-        ]
-        view = p.computeViewMatrix(eye, target, [0, 0, 1], physicsClientId=self.client)
+        forward = _camera_basis(yaw_deg, pitch_deg)[0]
+        return self._camera((x, y, cfg.camera_height), forward, (0, 0, 1), cfg.width, cfg.height, self._projection)
+
+    def render_position(self, x: float, y: float, yaws: tuple[float, ...], pitches: tuple[float, ...]) -> np.ndarray:
+        """Instance maps (len(yaws) * len(pitches), H, W), pitch varying fastest, of every view at
+        (x, y), from one cube pass. (Depth and RGB come from `render`: nothing here needs them.)"""
+        cfg, face = self.config, self.config.cube_face
+        eye = (x, y, cfg.camera_height)
+        faces = np.stack(
+            [
+                self._camera(eye, np.array(axis, float), up, face, face, self._cube_projection).instance
+                for axis, up in CUBE_FACES
+            ]
+        )
+        views = reprojection(cfg, tuple(yaws), tuple(pitches)).views(faces)
+        return views.reshape(len(yaws) * len(pitches), cfg.height, cfg.width)
+
+    def _camera(self, eye, forward: np.ndarray, up, width: int, height: int, projection) -> View:
+        cfg = self.config
+        view = p.computeViewMatrix(list(eye), list(np.add(eye, forward)), list(up), physicsClientId=self.client)
         _, _, rgba, depth_buffer, seg = p.getCameraImage(
-            cfg.width,
-            cfg.height,
+            width,
+            height,
             view,
-            self._projection,
+            projection,
             renderer=p.ER_TINY_RENDERER,
             shadow=0,
             lightDirection=list(cfg.light_direction),
@@ -138,9 +233,9 @@ class Renderer:
             lightSpecularCoeff=cfg.specular,
             physicsClientId=self.client,
         )
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3].copy()
-        zbuf = np.asarray(depth_buffer, dtype=np.float32).reshape(cfg.height, cfg.width)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
+        zbuf = np.asarray(depth_buffer, dtype=np.float32).reshape(height, width)
         depth = (cfg.far * cfg.near / (cfg.far - (cfg.far - cfg.near) * zbuf)).astype(np.float32)
-        uid = np.asarray(seg, dtype=np.int64).reshape(cfg.height, cfg.width)
+        uid = np.asarray(seg, dtype=np.int64).reshape(height, width)
         instance = self._uid_to_instance[np.clip(uid + 1, 0, len(self._uid_to_instance) - 1)]
         return View(rgb, depth, instance)

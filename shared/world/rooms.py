@@ -99,33 +99,64 @@ def fixture_problems() -> list[str]:
     return problems
 
 
+MAX_TRAIN_SCENES = 1_000_000  # per room type; a sanity bound, far beyond what any run renders
+
+
 @dataclass(frozen=True)
 class Splits:
     """Scene indices per room type. The index space is unbounded; these are the benchmark's.
 
-    Following the paper: indices 0-19 are the train pool of which the first `train_scenes` are
-    used (10 in the paper), 20-24 are validation and 25-29 the 5 unseen test scenes.
+    Following the paper: indices 0-19 are the first twenty train scenes, of which the first
+    `train_scenes` are used (10 in the paper), 20-24 are validation and 25-29 the 5 unseen test
+    scenes. Train pools beyond twenty continue at `more_train_from` (30, 31, ...), past the test
+    range, so no train pool ever holds a validation or test scene.
     """
 
     train_scenes: int = 10  # train scenes used per room type (the first of the train pool)
-    train_pool: tuple[int, int] = (0, 20)
+    train_pool: tuple[int, int] = (0, 20)  # the first twenty train indices [start, stop)
     validation: tuple[int, int] = (20, 25)
     test: tuple[int, int] = (25, 30)
+    more_train_from: int = 30  # train index 21 onwards: this index and up
 
     def __post_init__(self) -> None:
-        if not 1 <= self.train_scenes <= self.train_pool[1] - self.train_pool[0]:
-            raise ValueError(
-                f"splits.train_scenes must be in 1..{self.train_pool[1] - self.train_pool[0]}, got {self.train_scenes}"
-            )
+        if not 1 <= self.train_scenes <= MAX_TRAIN_SCENES:
+            raise ValueError(f"splits.train_scenes must be in 1..{MAX_TRAIN_SCENES}, got {self.train_scenes}")
+        held_out = (("validation", self.validation), ("test", self.test))
+        for name, (lo, hi) in held_out:
+            if not 0 <= lo < hi:
+                raise ValueError(f"splits.{name} must be a range [start, stop) with 0 <= start < stop, got {lo, hi}")
+        for name, (lo, hi) in held_out:
+            if _overlaps(self.train_pool, (lo, hi)):
+                raise ValueError(f"splits.train_pool {self.train_pool} overlaps the {name} scenes [{lo}, {hi})")
+            if self.more_train_from < hi:
+                raise ValueError(
+                    f"splits.more_train_from must be >= {hi}, past the {name} scenes; got {self.more_train_from}"
+                )
 
-    def indices(self, split: str) -> range:
+    def indices(self, split: str) -> range | list[int]:
         if split == "train":
-            return range(self.train_pool[0], self.train_pool[0] + self.train_scenes)
+            return self.train_indices(self.train_scenes)
         if split in ("validation", "val"):
             return range(*self.validation)
         if split == "test":
             return range(*self.test)
         raise ValueError(f"unknown split {split!r}; allowed: train, validation, test")
+
+    def train_indices(self, count: int) -> list[int]:
+        """The first `count` train indices: the train pool, then `more_train_from` onwards."""
+        first = list(range(*self.train_pool))[:count]
+        return first + list(range(self.more_train_from, self.more_train_from + count - len(first)))
+
+    def check_train(self, indices: tuple[int, ...], field: str) -> None:
+        """An error naming `field` if any of `indices` is a validation or test scene."""
+        for name, (lo, hi) in (("validation", self.validation), ("test", self.test)):
+            clash = sorted(i for i in indices if lo <= i < hi)
+            if clash:
+                raise ValueError(f"{field} {clash} are {name} scenes [{lo}, {hi}); train on indices outside them")
+
+
+def _overlaps(a: tuple[int, int], b: tuple[int, int]) -> bool:
+    return a[0] < b[1] and b[0] < a[1]
 
 
 def targets_for(room: str, which: str = "known") -> tuple[str, ...]:

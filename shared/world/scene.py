@@ -2,7 +2,9 @@
 
 Boxes of every state are memoised in memory and can be filled from (and written to) the
 on-disk cache; full views (RGB, depth, instance map) are memoised only when asked for, since a
-scene's worth of them takes hundreds of megabytes.
+scene's worth of them takes hundreds of megabytes. Boxes come from the render setting's box
+pass alone (`RenderConfig.box_pass`), never from whichever RGB view happened to be drawn first,
+so a state's boxes are the same whatever was asked of the scene before.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from ctxnav.world import cache
 from ctxnav.world.boxes import boxes_from_segmentation
 from ctxnav.world.geometry import point_rect_distance
 from ctxnav.world.layout import GENERATOR_VERSION, SceneLayout, generate_layout
-from ctxnav.world.navigation import NavigationConfig, StateGraph
+from ctxnav.world.navigation import HEADINGS, NavigationConfig, StateGraph
 from ctxnav.world.render import RenderConfig, Renderer, View
 
 log = logging.getLogger(__name__)
@@ -56,7 +58,7 @@ class Scene:
         self._boxes: list[np.ndarray | None] = [None] * self.graph.num_states
         self._views: dict[int, View] = {}
         self._rgb: np.ndarray | None = None  # (states, H, W, 3) when loaded from an RGB cache
-        self.renders = 0  # how many times this scene rendered a state (each state at most once)
+        self.renders = 0  # states whose boxes or view this scene rendered (each at most once per kind)
 
     @property
     def name(self) -> str:
@@ -75,17 +77,30 @@ class Scene:
         }
 
     # -- rendering ---------------------------------------------------------------------------
-    def _render(self, state: int) -> View:
+    def _renderer(self) -> Renderer:
         renderer = shared_renderer(self.config.render)
         if renderer.layout is not self.layout:
             renderer.build(self.layout)
-        view = renderer.render(*self.graph.pose(state))
+        return renderer
+
+    def _render(self, state: int) -> View:
+        view = self._renderer().render(*self.graph.pose(state))
         self.renders += 1
-        if self._boxes[state] is None:
+        if self._boxes[state] is None and self.config.render.box_pass == "direct":
             self._boxes[state] = boxes_from_segmentation(view.instance, self.class_of_instance)
         if self.config.memoise_views:
             self._views[state] = view
         return view
+
+    def _observe_position(self, position: int) -> None:
+        """Boxes of every heading and pitch at `position`, from one cube pass."""
+        x, y = self.graph.positions[position]
+        yaws = tuple(45.0 * h for h in range(HEADINGS))
+        instance = self._renderer().render_position(float(x), float(y), yaws, self.graph.config.pitches)
+        first = self.graph.state(position, 0, 0)
+        for k in range(len(instance)):
+            self._boxes[first + k] = boxes_from_segmentation(instance[k], self.class_of_instance)
+        self.renders += len(instance)
 
     def _check(self, state: int) -> None:
         if not 0 <= state < self.graph.num_states:
@@ -107,7 +122,10 @@ class Scene:
         self._check(state)
         b = self._boxes[state]
         if b is None:
-            self._render(state)
+            if self.config.render.box_pass == "cube":
+                self._observe_position(int(self.graph.decompose(state)[0]))
+            else:
+                self._render(state)
             b = self._boxes[state]
         return b  # type: ignore[return-value]
 

@@ -172,7 +172,9 @@ class EpisodeSampler:
     """Draws (scene, target, start) for a set of scenes and target classes.
 
     A target that has no instance in a scene, or is never visible from a reachable state, is
-    dropped for that scene; `dropped` records which and why, and each drop is logged once.
+    dropped for that scene; `dropped` records which and why, and each drop is logged once. Scenes
+    can be added and removed as a training pool rotates (`ScenePool`); an episode already drawn
+    keeps its scene alive until it ends.
     """
 
     def __init__(
@@ -184,39 +186,55 @@ class EpisodeSampler:
         require_tasks: bool = True,
     ) -> None:
         self.config = config
+        self.targets = targets
         self.rng = np.random.default_rng(seed)
         self.tasks: list[tuple[Scene, TargetMap, np.ndarray]] = []
-        self.dropped: list[tuple[str, str, str]] = []  # (scene, target, reason)
+        self.dropped: list[tuple[str, str, str]] = []  # (scene, target, reason), of the scenes held
+        self._logged: set[tuple[str, str]] = set()
         for scene in scenes:
-            scene.ensure_observed()
-            names = (
-                targets_for(scene.layout.room_type, targets)
-                if isinstance(targets, str)
-                else targets.get(scene.layout.room_type, ())
-            )
-            present = set(scene.layout.classes_present())
-            for name in names:
-                get_class(name)  # an unknown target is an error, not a silent drop
-                if name not in present:
-                    self._drop(scene, name, "not in the scene")
-                    continue
-                tmap = TargetMap(scene, name, config)
-                starts = tmap.start_states(scene.graph.level_states())
-                if not tmap.visible.any():
-                    self._drop(scene, name, "never visible from a reachable state")
-                elif len(starts) == 0:
-                    self._drop(scene, name, "visible from every start")
-                else:
-                    self.tasks.append((scene, tmap, starts))
+            self.add(scene)
         if require_tasks and not self.tasks:
             raise ValueError(
                 "no (scene, target) pair has a valid episode; dropped: "
                 + "; ".join(f"{s}/{t}: {r}" for s, t, r in self.dropped)
             )
 
+    def add(self, scene: Scene) -> int:
+        """Observe `scene` fully (cache or render) and add its valid (scene, target) tasks; how many."""
+        scene.ensure_observed()
+        names = (
+            targets_for(scene.layout.room_type, self.targets)
+            if isinstance(self.targets, str)
+            else self.targets.get(scene.layout.room_type, ())
+        )
+        present = set(scene.layout.classes_present())
+        added = 0
+        for name in names:
+            get_class(name)  # an unknown target is an error, not a silent drop
+            if name not in present:
+                self._drop(scene, name, "not in the scene")
+                continue
+            tmap = TargetMap(scene, name, self.config)
+            starts = tmap.start_states(scene.graph.level_states())
+            if not tmap.visible.any():
+                self._drop(scene, name, "never visible from a reachable state")
+            elif len(starts) == 0:
+                self._drop(scene, name, "visible from every start")
+            else:
+                self.tasks.append((scene, tmap, starts))
+                added += 1
+        return added
+
+    def remove(self, scene: Scene) -> None:
+        """Stop drawing episodes in `scene` (episodes already drawn there run to their end)."""
+        self.tasks = [task for task in self.tasks if task[0] is not scene]
+        self.dropped = [drop for drop in self.dropped if drop[0] != scene.name]
+
     def _drop(self, scene: Scene, target: str, reason: str) -> None:
         self.dropped.append((scene.name, target, reason))
-        log.warning("target %s dropped for scene %s: %s", target, scene.name, reason)
+        if (scene.name, target) not in self._logged:  # a rotating pool adds a scene again and again
+            self._logged.add((scene.name, target))
+            log.warning("target %s dropped for scene %s: %s", target, scene.name, reason)
 
     def fixed_episodes(self, per_pair: int, seed: int = 0) -> list[SearchEpisode]:
         """`per_pair` episodes for every (scene, target), fixed by `seed` alone: each pair draws
