@@ -41,6 +41,12 @@ def _targets(text: str) -> str | list[str]:
     return text if text in ("known", "unseen") else [t for t in text.split(",") if t]
 
 
+def _done_mode(text: str) -> bool:
+    if text not in ("done", "no_done"):
+        raise argparse.ArgumentTypeError(f"a done mode is done or no_done, got {text!r}")
+    return text == "done"
+
+
 # The world's flags (`scene`, `precompute`, and inside the experiment's). --cache-dir means more than
 # the field: unset is this host's default folder, and "none" turns the disk cache off.
 WORLD_FLAGS = (
@@ -94,6 +100,13 @@ EVAL_FLAGS = (
     Flag("--episodes", "episodes_per_pair"),
     Flag("--seed", "seed"),
     Flag("--splits", "splits", parse=str, nargs="+", help="the splits to evaluate"),
+    Flag(
+        "--done-modes",
+        "done_modes",
+        parse=_done_mode,
+        nargs="+",
+        help="done (Table I, with the Done signal) and/or no_done (Table II); default both",
+    ),
 )
 
 
@@ -161,11 +174,12 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from ctxnav.benchmarks import learning, states, world
+    from ctxnav.benchmarks import learning, pool, states, world
     from ctxnav.services import startup, throughput
     from ctxnav.storage import write_json
 
-    suites = {"world": world, "states": states, "learning": learning, "throughput": throughput, "startup": startup}
+    suites = {"world": world, "states": states, "pool": pool, "learning": learning}
+    suites |= {"throughput": throughput, "startup": startup}
     suite = suites[args.suite]
     result = suite.run(quick=args.quick)
     print(suite.table(result))
@@ -315,9 +329,10 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "suite",
-        choices=["world", "states", "learning", "throughput", "startup"],
+        choices=["world", "states", "pool", "learning", "throughput", "startup"],
         help="world: scenes, renders, steps, cache; states: the box pass's cost and its agreement with 400x300"
-        " renders; learning: context grid, policy inference, learner updates; startup: the main command on an"
+        " renders; pool: an actor's memory rotating through 1,000 scenes per room type;"
+        " learning: context grid, policy inference, learner updates; startup: the main command on an"
         " empty cache, seconds to the first learned frames;"
         " throughput: the learner and actors as processes",
     )

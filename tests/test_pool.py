@@ -53,12 +53,15 @@ def test_a_working_set_that_cannot_fit_in_memory_is_refused():
     config.check_memory(pool_size=4, memory=8 * SCENE_BYTES)  # only 4 scenes are ever held
     with pytest.raises(ValueError, match="pool.working_set=100 needs up to .* GiB"):
         config.check_memory(pool_size=1000, memory=8 * SCENE_BYTES)
+    with pytest.raises(ValueError, match="at a 0.1 m grid"):  # 25 times the states of the 0.5 m grid
+        config.check_memory(pool_size=4, grid_step=0.1, memory=8 * SCENE_BYTES)
 
 
 def test_the_working_set_stays_within_its_bound_while_rotating(tmp_path):
     world = replace(TINY, cache_dir=str(tmp_path))
     ids = [("bathroom", i) for i in range(6)]
-    pool = ScenePool(ids, world, "known", TaskConfig(), PoolConfig(working_set=2, rotate_every=3), seed=0)
+    config = PoolConfig(working_set=2, rotate_every=3, load_share=1.0)
+    pool = ScenePool(ids, world, "known", TaskConfig(), config, seed=0)
     assert len(pool.held) == 1  # one scene per room type to start with
     seen, sizes = set(), []
     for _ in range(40):
@@ -70,6 +73,30 @@ def test_the_working_set_stays_within_its_bound_while_rotating(tmp_path):
     assert max(sizes) == 2  # grows to the bound, never past it
     assert len(seen) == 6  # and rotates through the whole pool
     assert len(list(tmp_path.glob("bathroom_*.npz"))) == 6  # each scene cached as it was first observed
+
+
+def test_loading_takes_at_most_its_share_of_the_actors_time(tmp_path):
+    """With loads that take 10 s (a cold cache) and episodes drawn a second apart, a load every episode
+    is asked for but only a quarter of the time goes to loading."""
+    now = [0.0]
+    ids = [("bathroom", i) for i in range(6)]
+    config = PoolConfig(working_set=3, rotate_every=1, load_share=0.25)
+    pool = ScenePool(
+        ids,
+        replace(TINY, cache_dir=str(tmp_path)),
+        "known",
+        TaskConfig(),
+        config,
+        on_load=lambda scene: now.__setitem__(0, now[0] + 10.0),
+        clock=lambda: now[0],
+    )
+    loads_at_start = pool.loads
+    for _ in range(120):
+        now[0] += 1.0
+        pool.sample()
+        assert pool.load_seconds <= config.load_share * now[0] + 10.0
+    assert pool.load_seconds > 0.15 * now[0]  # and it does load, as often as its share allows
+    assert pool.loads - loads_at_start >= 3
 
 
 def test_lazily_observed_scenes_match_precomputed_ones(tmp_path):

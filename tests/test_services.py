@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import msgpack
@@ -21,6 +22,7 @@ from ctxnav.services.actor.service import ActorServiceConfig
 from ctxnav.services.evaluator.service import EvaluatorServiceConfig
 from ctxnav.services.learner.service import LearnerServiceConfig
 from ctxnav.services.processes import start_service
+from ctxnav.world.pool import PoolConfig
 from tests.helpers import SMALL_RUN, free_port, scrape, wait_for, wait_for_training
 
 pytestmark = pytest.mark.cluster  # real service processes: not in the quick loop (pytest -m "not cluster")
@@ -60,7 +62,7 @@ class Cluster:
         self.procs.append(proc)
         return proc
 
-    def learner(self, metrics_port: int, **config) -> subprocess.Popen:
+    def learner(self, metrics_port: int, experiment: ExperimentConfig = SMALL_RUN, **config) -> subprocess.Popen:
         learner = LearnerServiceConfig(
             listen=(self.endpoint,),
             checkpoint_dir=str(self.checkpoints),
@@ -68,7 +70,7 @@ class Cluster:
             metrics_port=metrics_port,
             **config,
         )
-        return self.start("learner", learner, SMALL_RUN)
+        return self.start("learner", learner, experiment)
 
     def actor(self, metrics_port: int, actor_id: str) -> subprocess.Popen:
         return self.start(
@@ -180,6 +182,27 @@ def test_learner_and_two_actors_train_and_recover_from_faults(cluster):
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=30) == 0
     assert max(int(p.stem.split("-")[1]) for p in cluster.checkpoints.glob("checkpoint-*.pt")) > saved
+
+
+def test_on_an_empty_cache_an_actor_trains_while_it_renders_and_rotates_its_pool(cluster):
+    """No precompute step: the actor observes its scenes as its pool loads them, caching each, and the
+    learner's frames advance meanwhile; a pool of 4 scenes rotates through a working set of 2."""
+    pool = replace(
+        SMALL_RUN,
+        scene_indices=(1, 2, 3, 4),
+        targets=("Sink",),
+        pool=PoolConfig(working_set=2, rotate_every=4),
+    )
+    lp, ap = free_port(), free_port()
+    procs = [cluster.learner(lp, pool), cluster.actor(ap, "actor-1")]
+    cache = cluster.tmp / "cache"
+    assert not list(cache.glob("*.npz"))
+    wait_for("learned frames", lambda: metric(lp, "ctxnav_env_frames_total", service="learner") > 0, procs=procs)
+    wait_for("the whole pool observed and cached", lambda: len(list(cache.glob("bathroom_*.npz"))) == 4, procs=procs)
+    frames = metric(lp, "ctxnav_env_frames_total", service="learner")
+    wait_for(
+        "frames to advance", lambda: metric(lp, "ctxnav_env_frames_total", service="learner") > frames, procs=procs
+    )
 
 
 def test_a_cluster_of_learner_two_actors_and_evaluator_trains_and_reports(cluster):

@@ -8,12 +8,13 @@ resolution, resampled into each view). On 5 scenes per room type it measures, on
   `min_target_pixels` pixels) and their boxes (IoU of each instance's box); per (state, known
   target), the context grid; per (scene, target), the visible-state set and the shortest paths;
 - the memory one scene takes in an actor's working set (boxes, graph, target maps).
-The reference renders every state of every scene (about 20 min on one core, less with the cache);
-it is cached like any scene, so a second run only re-measures.
+The reference renders every state of every scene (about 20 min on one core, spread over all cores
+after the timing); it is cached like any scene, so a second run only re-measures.
 """
 
 from __future__ import annotations
 
+import os
 import platform
 import statistics
 import time
@@ -154,8 +155,9 @@ def run(quick: bool = False) -> dict:
             }
         )
     print(f"rendering the reference of {len(ids)} scenes (cached for later runs)", flush=True)
-    precompute(ids, reference, workers=1)
-    precompute(ids, cheap, workers=1)
+    workers = os.cpu_count() or 1  # after the timing: the reference renders on every core
+    precompute(ids, reference, workers=workers)
+    precompute(ids, cheap, workers=workers)
     progress = Progress(len(ids), "comparing", unit="scenes")
     agreement = []
     for scene_id in ids:

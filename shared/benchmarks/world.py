@@ -56,7 +56,9 @@ def bench_build(index: int = 0, repeats: int = 5) -> list[dict]:
 
 
 def bench_render(config: RenderConfig, states: int = 40) -> list[dict]:
-    """First render of a state through Scene (render + boxes) against bare getCameraImage."""
+    """First render of a state's view through Scene (render + boxes, the direct box pass) against bare
+    getCameraImage. (The cube pass observes a position at a time: `ctxnav bench states` times it.)"""
+    config = replace(config, box_pass="direct")
     rows = []
     for room in ROOM_TYPES:
         scene = Scene(room, 0, WorldConfig(render=config))

@@ -52,7 +52,7 @@ class RenderConfig:
     ambient: float = 0.6  # TinyRenderer's ambient coefficient: rooms are evenly lit indoors
     diffuse: float = 0.45
     specular: float = 0.05
-    box_pass: str = "cube"  # how boxes, depth and instance maps are made: "cube" (six faces a position,
+    box_pass: str = "cube"  # how the boxes (their instance maps) are made: "cube" (six faces a position,
     # resampled into each view, about 10x cheaper) or "direct" (each view rendered: the reference);
     # RGB frames are always rendered directly
     box_resolution: float = 0.5  # the cube pass's angular resolution relative to the frame's: 0.5 samples
@@ -104,12 +104,15 @@ class Reprojection:
         axes = np.array([a for a, _ in CUBE_FACES], dtype=np.float64)
         ups = np.array([up for _, up in CUBE_FACES], dtype=np.float64)
         rights = np.cross(axes, ups)
+        axis_dims, axis_signs = np.argmax(np.abs(axes), axis=1), axes.sum(axis=1)
         views = [(y, p) for y in yaws for p in pitches]
         self.index = np.zeros((len(views), h * w), dtype=np.int32)
         for k, (yaw, pitch) in enumerate(views):
             forward, right, up = _camera_basis(yaw, pitch)
             rays = (forward + uu[..., None] * right + vv[..., None] * up).reshape(-1, 3)
-            along = rays @ axes.T  # (pixels, 6): the ray's component on each face axis
+            # (pixels, 6): the ray's component on each face axis. Axes are unit vectors along x, y or z,
+            # so this is exact (no BLAS, whose kernels differ by CPU): the same table on every host.
+            along = rays[:, axis_dims] * axis_signs
             f = np.argmax(along, axis=1)
             a = along[np.arange(len(rays)), f]  # > 0: the face the ray leaves the cube through
             col = np.clip(((np.einsum("ij,ij->i", rays, rights[f]) / a + 1) / 2 * face).astype(np.int64), 0, face - 1)
@@ -123,7 +126,7 @@ class Reprojection:
 
 @functools.lru_cache(maxsize=8)
 def reprojection(config: RenderConfig, yaws: tuple[float, ...], pitches: tuple[float, ...]) -> Reprojection:
-    """One table per setting and process (about 0.1 s to build, 1 MB per view at 400x300)."""
+    """One table per setting and process (about 0.5 s to build; 0.5 MB a view at 400x300)."""
     return Reprojection(config, yaws, pitches)
 
 
