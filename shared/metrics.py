@@ -12,6 +12,9 @@ the metrics it owns: an actor's page has no learner losses on it as zeros.
 | ctxnav_env_frames_total | counter | service | actor (acted), learner (learned from) |
 | ctxnav_frames_per_second | gauge | service | actor, learner |
 | ctxnav_episodes_total | counter | service, outcome | actor |
+| ctxnav_scene_loads_total | counter | | actor (train scenes its pool loaded) |
+| ctxnav_scenes_held | gauge | | actor (its working set) |
+| ctxnav_scene_load_share | gauge | | actor (share of its time spent loading scenes) |
 | ctxnav_rollouts_received_total | counter | | learner |
 | ctxnav_rollouts_dropped_total | counter | reason | learner (queue_full, stale, invalid) |
 | ctxnav_update_seconds | histogram | | learner |
@@ -79,6 +82,15 @@ class ActorMetrics(_FramesMetrics):
         super().__init__("actor")
         self.episodes = Counter(
             "ctxnav_episodes", "Finished episodes by outcome", ["service", "outcome"], registry=self.registry
+        )
+        self.scene_loads = Counter(
+            "ctxnav_scene_loads", "Train scenes the actor's pool loaded (cache or render)", registry=self.registry
+        )
+        self.scenes_held = Gauge(
+            "ctxnav_scenes_held", "Train scenes in the actor's working set", registry=self.registry
+        )
+        self.load_share = Gauge(
+            "ctxnav_scene_load_share", "Share of the actor's time spent loading scenes", registry=self.registry
         )
 
 

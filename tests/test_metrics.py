@@ -12,7 +12,9 @@ from ctxnav.metrics import ActorMetrics, EvaluatorMetrics, LearnerMetrics
 EVERY_SERVICE = {"ctxnav_messages_dropped", "ctxnav_weights_version"}
 FRAMES = {"ctxnav_env_frames", "ctxnav_frames_per_second"}
 OWNED = {
-    "actor": EVERY_SERVICE | FRAMES | {"ctxnav_episodes"},
+    "actor": EVERY_SERVICE
+    | FRAMES
+    | {"ctxnav_episodes", "ctxnav_scene_loads", "ctxnav_scenes_held", "ctxnav_scene_load_share"},
     "learner": EVERY_SERVICE
     | FRAMES
     | {

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 import zlib
 from dataclasses import dataclass, replace
 
@@ -23,6 +24,8 @@ from ctxnav import wire
 from ctxnav.experiment import build_agent
 from ctxnav.metrics import ActorMetrics
 from ctxnav.service import Follower, FollowerConfig, RateMeter
+
+POOL_LOG_SECONDS = 60.0  # seconds between the log lines on the actor's scene pool
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,8 @@ class ActorService(Follower):
         token = session.liveliness().declare_token(self.keys.actor_alive(self.actor_id))
         publisher = wire.declare_publisher(session, self.keys.rollouts(self.actor_id))
         deadline, meter, frames = self.deadline(), RateMeter(), 0
+        pool, loads, logged = agent.pool, agent.pool.loads, time.monotonic()
+        self.metrics.scene_loads.inc(loads)
         while self.keep_going(deadline):
             self._swap_weights(agent.model)
             rollout, finished = agent.collector.collect(self.version)
@@ -100,4 +105,17 @@ class ActorService(Follower):
             rate = meter.rate(frames)
             if rate is not None:
                 self.metrics.fps.set(rate)
+            self.metrics.scene_loads.inc(pool.loads - loads)
+            loads = pool.loads
+            self.metrics.scenes_held.set(len(pool.held))
+            self.metrics.load_share.set(pool.time_share())
+            if time.monotonic() - logged >= POOL_LOG_SECONDS:
+                logged = time.monotonic()
+                self.log.info(
+                    "pool: %d scene loads, %d of %d scenes held, %.0f%% of the time loading",
+                    loads,
+                    len(pool.held),
+                    len(pool.order),
+                    100 * pool.time_share(),
+                )
         token.undeclare()

@@ -120,6 +120,11 @@ class ScenePool:
     def scene_names(self) -> list[str]:
         return [scene.name for scene in self.held]
 
+    def time_share(self) -> float:
+        """The share of the time since the first episode that went to loading scenes."""
+        elapsed = self._clock() - self._since if self._since is not None else 0.0
+        return self.load_seconds / elapsed if elapsed > 0 else 0.0
+
     def _load_next(self) -> None:
         """Add the next scene of the pool order that has a valid episode, evicting the oldest if full."""
         for _ in range(len(self.order)):
