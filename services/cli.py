@@ -70,6 +70,7 @@ EXPERIMENT_FLAGS = (
     Flag("--train-scenes", "splits.train_scenes", help="train scenes per room type: 0-19, then 30 onwards"),
     Flag("--working-set", "pool.working_set"),
     Flag("--rotate-every", "pool.rotate_every"),
+    Flag("--load-share", "pool.load_share"),
     Flag(
         "--targets",
         "targets",
@@ -189,21 +190,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_experiment_args(p: argparse.ArgumentParser) -> None:
+def _add_experiment_args(p: argparse.ArgumentParser, defaults=None) -> None:
     """What to train on and with what; each flag overrides --config, which overrides the defaults."""
     from ctxnav.experiment import ExperimentConfig
 
     g = p.add_argument_group("experiment (defaults: ExperimentConfig and its parts)")
     g.add_argument("--config", help="an ExperimentConfig as .json or .toml (flags override it)")
-    add_path_flags(g, ExperimentConfig, EXPERIMENT_FLAGS)
+    add_path_flags(g, ExperimentConfig, EXPERIMENT_FLAGS, defaults)
 
 
-def _experiment(args: argparse.Namespace):
-    """The ExperimentConfig: defaults, then --config, then the flags given."""
+def _experiment(args: argparse.Namespace, defaults=None):
+    """The ExperimentConfig: `defaults` (else ExperimentConfig()'s), then --config, then the flags given."""
     from ctxnav.config import load_config_file
     from ctxnav.experiment import ExperimentConfig
 
-    base = load_config_file(ExperimentConfig, args.config) if args.config else ExperimentConfig()
+    base = load_config_file(ExperimentConfig, args.config) if args.config else defaults or ExperimentConfig()
     overrides = path_overrides(args, EXPERIMENT_FLAGS)
     # A cache folder from --cache-dir, else the file's, else this host's default; "none": no disk cache.
     cache = resolve_cache_dir(args.cache_dir if args.cache_dir is not None else base.world.cache_dir)
@@ -294,11 +295,23 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+MAIN_JOB_TRAIN_SCENES = 40  # per room type: docs/scaling.md, where 40 generalised better than the paper's 10
+
+
+def main_job_experiment():
+    """What `ctxnav cluster` trains when not told: the paper's setting but for the train pool, which is
+    40 scenes per room type instead of 10 (docs/scaling.md says why); `--train-scenes 10` is the paper's."""
+    from ctxnav.experiment import ExperimentConfig
+    from ctxnav.world.rooms import Splits
+
+    return ExperimentConfig(splits=Splits(train_scenes=MAIN_JOB_TRAIN_SCENES))
+
+
 def cmd_cluster(args: argparse.Namespace) -> int:
     """The main job: a learner, actors and an evaluator, as processes on Zenoh peers over loopback."""
     from ctxnav.services.launcher import ClusterConfig, run_cluster
 
-    return run_cluster(_experiment(args), config_from_flags(ClusterConfig, args))
+    return run_cluster(_experiment(args, main_job_experiment()), config_from_flags(ClusterConfig, args))
 
 
 SERVICES = ("learner", "actor", "evaluator", "router", "cluster")
@@ -393,7 +406,7 @@ def _cluster_args(p: argparse.ArgumentParser) -> None:
     from ctxnav.services.launcher import ClusterConfig
 
     add_config_flags(p.add_argument_group("cluster"), ClusterConfig, file_flag=False)
-    _add_experiment_args(p)
+    _add_experiment_args(p, main_job_experiment())
 
 
 # name: (help, flags, run). A command's flags are built only when it is the one asked for: the services'
