@@ -90,11 +90,11 @@ class EvaluationSuite:
         self.config = config
         self._scenes: dict[str, tuple[list[Scene], AgentInputs]] = {}
 
-    def _scene_set(self, which: str) -> tuple[list[Scene], AgentInputs]:
+    def _scene_set(self, which: str, stop: threading.Event | None = None) -> tuple[list[Scene], AgentInputs]:
         if which not in self._scenes:
             exp = self.experiment
             per_room = self.config.known_scenes if which == "train" else None
-            scenes = build_scenes(exp, exp.scene_ids(which, per_room))
+            scenes = build_scenes(exp, exp.scene_ids(which, per_room), stop)
             self._scenes[which] = (scenes, load_inputs(exp, scenes))
         return self._scenes[which]
 
@@ -120,7 +120,7 @@ class EvaluationSuite:
         results: dict[str, dict] = {}
         for split in cfg.splits:
             scene_set, target_set = SPLITS[split]
-            scenes, inputs = self._scene_set(scene_set)
+            scenes, inputs = self._scene_set(scene_set, stop)
             results[split] = {}
             for done in cfg.done_modes:
                 task = replace(self.experiment.task, max_steps=cfg.max_steps, done_signal=done)

@@ -7,6 +7,7 @@ services) starts from an `ExperimentConfig`."""
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -16,6 +17,7 @@ from torch import nn
 from ctxnav.context.embeddings import EmbeddingConfig, load_embedding
 from ctxnav.context.grid import GridConfig
 from ctxnav.learning.collect import RolloutCollector
+from ctxnav.learning.evaluate import Stopped
 from ctxnav.learning.learner import LearnerConfig
 from ctxnav.learning.vec_env import VecSearch
 from ctxnav.models.features import BACKBONES, FeatureConfig, FeatureExtractor, scene_features
@@ -103,10 +105,15 @@ class AgentInputs:
             self.features.pop(scene.name, None)
 
 
-def build_scenes(config: ExperimentConfig, scene_ids: list[tuple[str, int]] | None = None) -> list[Scene]:
-    """The scenes, every state observed (from the disk cache when present), with progress."""
+def build_scenes(
+    config: ExperimentConfig, scene_ids: list[tuple[str, int]] | None = None, stop: threading.Event | None = None
+) -> list[Scene]:
+    """The scenes, every state observed (from the disk cache when present), with progress. `stop` set
+    meanwhile raises `Stopped` before the next scene (rendering one takes seconds; those done stay cached)."""
     scenes = [Scene(room, i, config.world) for room, i in (scene_ids or config.scene_ids())]
     for scene in scenes:
+        if stop is not None and stop.is_set():
+            raise Stopped("stopped while observing the scenes")
         # The progress line only prints if rendering is needed (a cached scene never updates it).
         scene.ensure_observed(Progress(scene.num_states, f"rendering {scene.name}", unit="states"))
     return scenes

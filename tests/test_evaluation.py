@@ -124,3 +124,23 @@ def test_best_weights_keep_the_highest_validation_spl_across_restarts(tmp_path):
     assert again.score == 0.3 and not again.offer(0.25, model, ExperimentConfig(), 7, 700)
     (tmp_path / "best.pt").write_bytes(b"not a checkpoint")
     assert BestWeights(tmp_path / "best.pt").score == -1.0  # unreadable: replaced by the next evaluation
+
+
+def test_a_stop_while_the_scenes_are_observed_ends_the_evaluation_before_rendering(tmp_path):
+    """The evaluator observes its scenes on its first evaluation (seconds each, cold): a SIGTERM then
+    must not wait for all of them."""
+    import threading
+    from dataclasses import replace
+
+    from ctxnav.evaluation import EvalConfig, EvaluationSuite
+    from ctxnav.experiment import make_model
+    from ctxnav.learning.evaluate import Stopped
+    from tests.helpers import SMALL_RUN
+
+    experiment = replace(SMALL_RUN, world=replace(SMALL_RUN.world, cache_dir=str(tmp_path)))
+    suite = EvaluationSuite(experiment, EvalConfig(episodes_per_pair=1))
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(Stopped):
+        suite.evaluate(make_model(experiment), stop=stop)
+    assert not list(tmp_path.glob("*.npz"))  # no scene was rendered
