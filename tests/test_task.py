@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from ctxnav.world.classes import ROOM_TYPES
-from ctxnav.world.navigation import ACTIONS, DONE, HEADINGS
+from ctxnav.world.navigation import ACTIONS, DONE
 from ctxnav.world.render import Renderer
 from ctxnav.world.rooms import get_room
 from ctxnav.world.scene import Scene
@@ -120,8 +120,8 @@ def _instance_map(scene: Scene, state: int) -> np.ndarray:
     renderer.build(scene.layout)
     position, heading, pitch = scene.graph.decompose(state)
     x, y = scene.graph.positions[position]
-    yaws, pitches = tuple(45.0 * h for h in range(HEADINGS)), scene.graph.config.pitches
-    maps = renderer.render_position(float(x), float(y), yaws, pitches)
+    pitches = scene.graph.config.pitches
+    maps = renderer.render_position(float(x), float(y), scene.graph.yaws, pitches)
     renderer.close()
     return maps[heading * len(pitches) + pitch]
 

@@ -155,11 +155,16 @@ class StateGraph:
         rest = state // self.num_pitches
         return rest // HEADINGS, rest % HEADINGS, pitch
 
+    @property
+    def yaws(self) -> tuple[float, ...]:
+        """The camera yaw of each heading, degrees from +x counter-clockwise."""
+        return tuple(360.0 / HEADINGS * h for h in range(HEADINGS))
+
     def pose(self, state: int) -> tuple[float, float, float, float]:
         """(x, y, yaw degrees, pitch degrees) of a state."""
         p, h, t = self.decompose(state)
         x, y = self.positions[p]
-        return float(x), float(y), 45.0 * h, self.config.pitches[t]
+        return float(x), float(y), self.yaws[h], self.config.pitches[t]
 
     def _build_transitions(self) -> None:
         s = np.arange(self.num_states)

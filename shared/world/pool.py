@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ctxnav.progress import Progress
+from ctxnav.world.navigation import NavigationConfig
 from ctxnav.world.scene import Scene, WorldConfig
 from ctxnav.world.task import EpisodeSampler, SearchEpisode, TaskConfig
 
@@ -34,7 +35,7 @@ log = logging.getLogger(__name__)
 #: measured 1.2 MB, and an actor's resident memory grew by about 1 MB a scene (docs/benchmarks.md,
 #: "Scene pools"); the bound leaves a wide margin. States grow with (0.5 m / grid step) squared.
 SCENE_BYTES = 24 * 2**20
-DEFAULT_GRID_STEP = 0.5  # metres: the grid SCENE_BYTES is for
+DEFAULT_GRID_STEP = NavigationConfig().grid_step  # metres: the grid SCENE_BYTES is for
 
 
 @dataclass(frozen=True)

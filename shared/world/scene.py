@@ -19,7 +19,7 @@ from ctxnav.world import cache
 from ctxnav.world.boxes import boxes_from_segmentation
 from ctxnav.world.geometry import point_rect_distance
 from ctxnav.world.layout import GENERATOR_VERSION, SceneLayout, generate_layout
-from ctxnav.world.navigation import HEADINGS, NavigationConfig, StateGraph
+from ctxnav.world.navigation import NavigationConfig, StateGraph
 from ctxnav.world.render import RenderConfig, Renderer, View
 
 log = logging.getLogger(__name__)
@@ -95,8 +95,7 @@ class Scene:
     def _observe_position(self, position: int) -> None:
         """Boxes of every heading and pitch at `position`, from one cube pass."""
         x, y = self.graph.positions[position]
-        yaws = tuple(45.0 * h for h in range(HEADINGS))
-        instance = self._renderer().render_position(float(x), float(y), yaws, self.graph.config.pitches)
+        instance = self._renderer().render_position(float(x), float(y), self.graph.yaws, self.graph.config.pitches)
         first = self.graph.state(position, 0, 0)
         for k in range(len(instance)):
             self._boxes[first + k] = boxes_from_segmentation(instance[k], self.class_of_instance)
