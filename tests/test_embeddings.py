@@ -1,4 +1,4 @@
-"""Class embeddings: captions, the spatial word2vec and its cache, the semantic table, vector files."""
+"""Class embeddings: captions, the spatial word2vecs and their cache, the semantic table, vector files."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ctxnav.context import captions, embeddings
-from ctxnav.context.captions import box_gaps, general_caption, scene_captions
+from ctxnav.context.captions import box_gaps, general_caption, observed_captions, scene_captions, train_captions
 from ctxnav.context.embeddings import (
     SEMANTIC_MODEL,
     SEMANTIC_TABLE,
@@ -24,12 +24,16 @@ from ctxnav.context.embeddings import (
     class_words,
     cosine_table,
     load_embedding,
+    neutral_vector,
     spatial_cache_path,
+    spatial_key,
     train_spatial,
 )
+from ctxnav.context.grid import target_similarity
 from ctxnav.storage import write_npz
 from ctxnav.world.classes import CLASS_INDEX, CLASS_NAMES, CLASSES, ROOM_TYPES, get_class
 from ctxnav.world.layout import generate_layout
+from ctxnav.world.rooms import Splits
 
 # Small enough to train in a fraction of a second; the default settings are trained once below.
 TINY = EmbeddingConfig(vector_size=16, epochs=10, train_scenes=1)
@@ -108,7 +112,7 @@ def test_config_errors_name_the_field(kwargs, field):
 def test_an_unknown_embedding_name_lists_the_allowed_ones():
     with pytest.raises(ValueError, match="'glove'.*") as err:
         EmbeddingConfig(name="glove")
-    assert "spatial, semantic, vectors" in str(err.value)
+    assert "spatial, spatial_table, semantic, vectors" in str(err.value)
 
 
 def test_an_unknown_class_names_itself_and_the_known_ones(semantic):
@@ -132,8 +136,10 @@ def test_each_instance_says_what_it_stands_on_and_which_room_it_is_in():
         assert region[:2] == (inst.cls, "on")
         if inst.carrier is not None:
             assert region[2] == layout.instances[inst.carrier].cls
+        elif inst.z == 0.0:  # read off the layout: standing on the floor (a door too)
+            assert region[2] == "floor" and (get_class(inst.cls).on_floor or inst.cls == "Door")
         else:
-            assert region[2] == ("floor" if get_class(inst.cls).on_floor else "wall")
+            assert region[2] == "wall" and get_class(inst.cls).on_wall
 
 
 def test_near_names_distinct_other_classes_within_the_radius_nearest_first():
@@ -160,6 +166,12 @@ def test_the_general_captions_come_from_the_class_table():
     assert general_caption(get_class("DishSponge")) == sponge
 
 
+def _train_layout_captions(train_scenes: int) -> tuple:
+    """The definition of the default corpus: every train scene's captions, nothing else."""
+    indices = Splits(train_scenes=train_scenes).indices("train")
+    return tuple(c for room in ROOM_TYPES for i in indices for c in scene_captions(generate_layout(room, i), 1.5, 3))
+
+
 def test_only_train_scenes_are_read(monkeypatch):
     read = []
 
@@ -168,10 +180,30 @@ def test_only_train_scenes_are_read(monkeypatch):
         return generate_layout(room, index)
 
     monkeypatch.setattr(captions, "generate_layout", recording)
-    corpus = captions.train_captions.__wrapped__(2, 1.5, 3)
+    corpus = captions.observed_captions.__wrapped__(2, 1.5, 3)
     assert sorted(read) == sorted((room, i) for room in ROOM_TYPES for i in range(2))
-    assert {c[0] for c in corpus} == set(CLASS_NAMES)  # the general captions alone cover every class
-    assert corpus[: len(CLASSES)] == tuple(general_caption(c) for c in CLASSES)
+    assert corpus == _train_layout_captions(2)
+    assert train_captions(2, 1.5, 3, class_table=False) == observed_captions(2, 1.5, 3)
+    assert train_captions(2, 1.5, 3, class_table=True) == tuple(general_caption(c) for c in CLASSES) + corpus
+
+
+def test_the_default_corpus_holds_no_class_table_caption(monkeypatch):
+    default, table = train_captions(2, 1.5, 3, class_table=False), train_captions(2, 1.5, 3, class_table=True)
+    general = {general_caption(c) for c in CLASSES}
+    assert not general & set(default) and general <= set(table)
+    # another class table's near lists: the default corpus does not change, spatial_table's does
+    rewired = tuple(replace(c, near=("Toilet",)) for c in CLASSES)
+    monkeypatch.setattr(captions, "CLASSES", rewired)
+    assert train_captions(2, 1.5, 3, class_table=False) == default
+    assert train_captions(2, 1.5, 3, class_table=True) != table
+
+
+def test_the_default_corpus_names_only_what_the_train_scenes_hold():
+    corpus = observed_captions(1, 1.5, 3)
+    placed = {inst.cls for room in ROOM_TYPES for inst in generate_layout(room, 0).instances}
+    words = {w for c in corpus for w in c}
+    assert words - placed == {"on", "near", "in", "floor", "wall", *ROOM_TYPES}
+    assert {c[0] for c in corpus} == placed < set(CLASS_NAMES)  # one train scene a room misses classes
 
 
 # -- spatial: training, determinism, similarities ------------------------------------------------
@@ -200,9 +232,42 @@ def test_nearest_is_sorted_and_excludes_the_class_itself(spatial):
         spatial.nearest("Mug", k=0)
 
 
-def test_two_trainings_in_one_process_are_bit_identical():
-    assert np.array_equal(train_spatial(TINY), train_spatial(TINY))
-    assert not np.array_equal(train_spatial(TINY), train_spatial(replace(TINY, seed=1)))
+@pytest.mark.parametrize("name", ["spatial", "spatial_table"])
+def test_two_trainings_in_one_process_are_bit_identical(name):
+    config = replace(TINY, name=name)
+    assert np.array_equal(train_spatial(config), train_spatial(config))
+    assert not np.array_equal(train_spatial(config), train_spatial(replace(config, seed=1)))
+
+
+def test_classes_without_captions_get_the_neutral_vector(caplog):
+    missing = sorted(set(CLASS_NAMES) - {c[0] for c in observed_captions(TINY.train_scenes, 1.5, 3)})
+    with caplog.at_level("INFO", logger="ctxnav.context.embeddings"):
+        vectors = train_spatial(TINY)
+    assert f"{len(missing)} classes occur in no train scene" in caplog.text and missing[0] in caplog.text
+    for name in CLASS_NAMES:
+        neutral = neutral_vector(name, TINY)
+        assert np.array_equal(vectors[CLASS_INDEX[name]], neutral) == (name in missing)
+        assert neutral.dtype == np.float32 and np.linalg.norm(neutral) == pytest.approx(1.0, abs=1e-6)
+    cosine = cosine_table(vectors)  # no zero rows: a table like any other
+    target = CLASS_INDEX[missing[0]]
+    assert target_similarity(cosine, target)[target] == 1.0
+    # class-table captions name every class: spatial_table trains them all
+    table = train_spatial(replace(TINY, name="spatial_table"))
+    assert not any(np.array_equal(table[CLASS_INDEX[n]], neutral_vector(n, TINY)) for n in missing)
+
+
+def test_neutral_vectors_depend_on_the_seed_and_the_name_only():
+    assert np.array_equal(neutral_vector("Safe", TINY), neutral_vector("Safe", replace(TINY, train_scenes=5)))
+    assert not np.array_equal(neutral_vector("Safe", TINY), neutral_vector("Safe", replace(TINY, seed=1)))
+    assert not np.array_equal(neutral_vector("Safe", TINY), neutral_vector("Mug", TINY))
+
+
+def test_in_the_default_embedding_only_safe_lacks_captions_and_relates_to_nothing(spatial):
+    assert {c[0] for c in observed_captions(10, 1.5, 3)} == set(CLASS_NAMES) - {"Safe"}
+    safe = CLASS_INDEX["Safe"]
+    assert np.array_equal(spatial.vectors[safe], neutral_vector("Safe", EmbeddingConfig()))
+    others = np.delete(spatial.cosine[safe], safe)
+    assert np.abs(others).max() < 0.25 and abs(others.mean()) < 0.05  # noise: sd 1/sqrt(300) = 0.06
 
 
 def test_trainings_in_separate_processes_are_bit_identical():
@@ -243,6 +308,20 @@ def test_the_cache_round_trips_without_retraining(tmp_path, trainings):
     second = load_embedding(config)
     assert len(trainings) == 1 and np.array_equal(first.vectors, second.vectors)
     assert spatial_cache_path(config).parent == tmp_path and list(tmp_path.glob("*.tmp")) == []
+
+
+def test_the_two_spatial_embeddings_have_their_own_cache_files(tmp_path, trainings, caplog):
+    plain = replace(TINY, cache_dir=str(tmp_path))
+    table = replace(plain, name="spatial_table")
+    assert spatial_cache_path(plain).name.startswith("spatial-")
+    assert spatial_cache_path(table).name.startswith("spatial_table-")
+    assert spatial_key(plain) != spatial_key(table)
+    assert not np.array_equal(load_embedding(plain).vectors, load_embedding(table).vectors)
+    assert len(trainings) == 2 and len(list(tmp_path.glob("*.npz"))) == 2
+    spatial_cache_path(table).replace(spatial_cache_path(plain))  # the old scheme's vectors under the new name
+    again = load_embedding(plain)
+    assert "other settings" in caplog.text and len(trainings) == 3
+    assert np.array_equal(again.vectors, train_spatial(TINY))
 
 
 def test_other_settings_train_anew(tmp_path, trainings):

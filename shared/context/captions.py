@@ -1,16 +1,24 @@
-"""Region captions: the sentences the spatial embedding is trained on.
+"""Region captions: the sentences the spatial embeddings are trained on.
 
 The paper trained word2vec on Visual Genome's region captions ("sponge on the counter next to the
-sink"). Our rooms have no captions, so we write them from the layouts: one caption per placed
-instance saying what it stands on and which other classes are nearest, and one saying which room
-it is in. Tokens are the exact class names ("DishSponge" is one word), so every class is one
+sink"), written by people about photographs: a corpus independent of the scenes it was used in. Our
+rooms have no captions, so we write what a person looking at a train scene would: one caption per
+placed instance saying what it stands on and which other classes are nearest, and one saying which
+room it is in. Tokens are the exact class names ("DishSponge" is one word), so every class is one
 vocabulary entry and its vector is the class embedding.
 
 Only TRAIN scenes are read: captions describe co-occurrence the agent may learn from; reading a
-validation or test scene would leak its arrangement into the embedding. Since a rare class could be
-missing from the train scenes of its room type, one *general* caption per class is written from the
-class table itself (its rooms, supports and near classes): the analogue of Visual Genome's general
-captions, which describe common knowledge about objects rather than any one of our scenes.
+validation or test scene would leak its arrangement into the embedding. Every instance of a layout
+is captioned: they are what is physically in the room, and a person there sees them all (in the
+cached kitchen train scenes every instance shows in some state's view; docs/embeddings.md). These
+captions read nothing but the layouts: the class names, carriers, positions, boxes and room type of
+the instances placed, never the class table's rooms, supports or near classes.
+
+`observed_captions` is the default corpus (embedding `spatial`). `general_caption` writes one caption
+per class straight from the class table the generator reads (its rooms, supports and near classes);
+the corpus of `spatial_table` adds those, so that embedding is told the generator's own rules, even
+for classes and pairs the train scenes do not show: knowledge an independent corpus would not hold.
+It is kept as an option, for comparison (docs/embeddings.md measures how much the two differ).
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ctxnav.world.classes import CLASSES, FLOOR, ROOM_TYPES, WALL, ObjectClass, get_class
+from ctxnav.world.classes import CLASSES, FLOOR, ROOM_TYPES, WALL, ObjectClass
 from ctxnav.world.layout import SceneLayout, generate_layout
 from ctxnav.world.rooms import Splits
 
@@ -38,10 +46,12 @@ def box_gaps(a: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 
 def _support_word(layout: SceneLayout, index: int) -> str:
+    """What the instance stands on, as seen in the layout: its carrier's class, else "floor" if its
+    bottom is at floor level (a door too), else "wall" (mounted above the floor)."""
     inst = layout.instances[index]
     if inst.carrier is not None:
         return layout.instances[inst.carrier].cls
-    return FLOOR if get_class(inst.cls).on_floor else WALL
+    return FLOOR if inst.z == 0.0 else WALL
 
 
 def _nearest_classes(layout: SceneLayout, boxes: np.ndarray, index: int, radius: float, count: int) -> list[str]:
@@ -81,12 +91,18 @@ def general_caption(cls: ObjectClass) -> Caption:
 
 
 @lru_cache(maxsize=8)
-def train_captions(train_scenes: int, near_radius: float, near_count: int) -> tuple[Caption, ...]:
-    """The whole training corpus: the general captions, then every train scene of every room type.
+def observed_captions(train_scenes: int, near_radius: float, near_count: int) -> tuple[Caption, ...]:
+    """The captions of every train scene of every room type, room type by room type.
 
     Cached per process because building the layouts takes about 0.1 s a scene."""
-    captions = [general_caption(c) for c in CLASSES]
+    captions: list[Caption] = []
     for room in ROOM_TYPES:
         for index in Splits(train_scenes=train_scenes).indices("train"):
             captions.extend(scene_captions(generate_layout(room, index), near_radius, near_count))
     return tuple(captions)
+
+
+def train_captions(train_scenes: int, near_radius: float, near_count: int, class_table: bool) -> tuple[Caption, ...]:
+    """The whole training corpus: the observed captions, after the general captions if `class_table`."""
+    general = tuple(general_caption(c) for c in CLASSES) if class_table else ()
+    return general + observed_captions(train_scenes, near_radius, near_count)

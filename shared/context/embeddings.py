@@ -1,11 +1,15 @@
 """Class embeddings: one vector per object class, and the cosine table the context grid reads.
 
 The context grid (paper IV) writes cosine(embedding(detected class), embedding(target class)) into
-the cell of each detected box. Three embeddings are available:
+the cell of each detected box. Four embeddings are available:
 
 - `spatial` (default, the paper's "Ours (spatial)"): word2vec trained on region captions of the
-  TRAIN scenes (`captions.py`), so classes that stand on or near the same things come out similar.
-  Trained once with fixed settings (bit-identical across runs) and cached on disk as `.npz`.
+  TRAIN scenes only (`captions.observed_captions`), so classes that stand on or near the same things
+  come out similar. Trained once with fixed settings (bit-identical across runs) and cached on disk
+  as `.npz`. A class that occurs in no train scene has no caption and gets `neutral_vector`.
+- `spatial_table` (the previous default, for comparison): the same, trained on the train captions
+  plus one caption per class written from the class table the room generator reads, so it is told
+  the generator's rules even where the train scenes do not show them (docs/embeddings.md).
 - `semantic`: a committed table from the pretrained language model all-MiniLM-L6-v2 (the paper used
   spaCy's word vectors); loading it needs no language model, only `build_semantic_table` does.
 - `vectors`: any word2vec or GloVe file a user has; multi-word class names average their words.
@@ -41,8 +45,13 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-EMBEDDING_NAMES = ("spatial", "semantic", "vectors")
-SPATIAL_FORMAT = 1  # bump when the caption scheme or the cache file layout changes
+# The honest default first, then its class-table variant, then the non-spatial ones.
+EMBEDDING_NAMES = ("spatial", "spatial_table", "semantic", "vectors")
+# The word2vec embeddings by name: whether their corpus adds the class-table captions.
+SPATIAL_CLASS_TABLE = {"spatial": False, "spatial_table": True}
+# Bump when the caption scheme or the cache file layout changes. 2: `spatial` lost the class-table
+# captions (now `spatial_table`) and classes without captions get `neutral_vector`.
+SPATIAL_FORMAT = 2
 SEMANTIC_MODEL = "sentence-transformers/all-MiniLM-L6-v2"
 SEMANTIC_TABLE = Path(__file__).parent / "data" / "semantic_minilm.npz"
 _READ_ERRORS = (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError, UnicodeDecodeError)
@@ -50,18 +59,19 @@ _READ_ERRORS = (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError, Uni
 
 @dataclass(frozen=True)
 class EmbeddingConfig:
-    """Which embedding to use and, for `spatial`, every setting of its training.
+    """Which embedding to use and, for `spatial` and `spatial_table`, every setting of their training.
 
     The spatial defaults were checked by measurement (docs/embeddings.md): with them two seeds give
     cosine tables that correlate at 0.98, and doubling the epochs changes the table little.
     """
 
-    name: str = "spatial"  # "spatial" (the paper's best), "semantic", or "vectors"
+    # "spatial" (train-scene captions only), "spatial_table" (plus class-table captions), "semantic" or "vectors"
+    name: str = "spatial"
     vectors_path: str | None = None  # name="vectors" only: word2vec (.bin binary, or text with header) or GloVe text
-    cache_dir: str | None = None  # trained spatial vectors; None: default_cache_dir() / "embeddings"
+    cache_dir: str | None = None  # trained spatial(_table) vectors; None: default_cache_dir() / "embeddings"
     vector_size: int = 300  # the paper's vectors (spaCy's and its word2vec) were 300-d, as is the Baseline's input
     window: int = 10  # longer than a region caption (at most 7 words): each word sees its whole caption
-    epochs: int = 100  # ~13k words a pass, 1 s in all; 200 changes the table little (r=0.97), 5 leave cosines ~1
+    epochs: int = 100  # ~12k words a pass, 1-2 s in all; 200 change the table little (r=0.97), 5 leave cosines ~1
     negative: int = 5  # gensim's default; Mikolov et al. suggest 5-20 for small data, more only cost time
     sample: float = 1e-3  # gensim's default; downsamples "on"/"near"/"in" and CounterTop, which fill the corpus
     skip_gram: bool = True  # skip-gram rather than CBOW: better vectors for rare words, cheap at this size
@@ -151,7 +161,7 @@ def class_words(name: str) -> list[str]:
 
 
 def load_embedding(config: EmbeddingConfig = EmbeddingConfig()) -> Embedding:
-    if config.name == "spatial":
+    if config.name in SPATIAL_CLASS_TABLE:
         vectors = spatial_vectors(config)
     elif config.name == "semantic":
         vectors = read_semantic_table(SEMANTIC_TABLE)
@@ -160,7 +170,7 @@ def load_embedding(config: EmbeddingConfig = EmbeddingConfig()) -> Embedding:
     return Embedding(config.name, vectors)
 
 
-# -- spatial: word2vec on region captions ------------------------------------------------------------
+# -- spatial and spatial_table: word2vec on region captions ----------------------------------------
 
 
 def stable_hash(text: str) -> int:
@@ -169,10 +179,12 @@ def stable_hash(text: str) -> int:
 
 
 def spatial_key(config: EmbeddingConfig) -> str:
-    """What the cached vectors depend on: the settings, the scenes (generator and class table), gensim."""
+    """What the cached vectors depend on: the caption scheme, the settings, the scenes (generator and
+    class table), gensim."""
     table = hashlib.sha256(repr(CLASSES).encode()).hexdigest()[:16]
     meta = {
         "format": SPATIAL_FORMAT,
+        "class_table_captions": SPATIAL_CLASS_TABLE[config.name],
         "generator": GENERATOR_VERSION,
         "class_table": table,
         "gensim": version("gensim"),
@@ -183,7 +195,7 @@ def spatial_key(config: EmbeddingConfig) -> str:
 
 def spatial_cache_path(config: EmbeddingConfig) -> Path:
     base = Path(config.cache_dir) if config.cache_dir else default_cache_dir() / "embeddings"
-    return base / f"spatial-{hashlib.sha256(spatial_key(config).encode()).hexdigest()[:16]}.npz"
+    return base / f"{config.name}-{hashlib.sha256(spatial_key(config).encode()).hexdigest()[:16]}.npz"
 
 
 def spatial_vectors(config: EmbeddingConfig) -> np.ndarray:
@@ -193,7 +205,7 @@ def spatial_vectors(config: EmbeddingConfig) -> np.ndarray:
         try:
             return read_spatial_cache(path, key, config.vector_size)
         except CacheError as e:
-            log.warning("%s; retraining the spatial embedding", e)
+            log.warning("%s; retraining the %s embedding", e, config.name)
     vectors = train_spatial(config)
     write_npz(path, {"spatial": key}, {"names": np.array(CLASS_NAMES), "vectors": vectors})
     return vectors
@@ -215,13 +227,14 @@ def train_spatial(config: EmbeddingConfig) -> np.ndarray:
     imported here so that reading cached or committed vectors never pays for importing it."""
     from gensim.models import Word2Vec
 
-    captions = train_captions(config.train_scenes, config.near_radius, config.near_count)
-    log.info("training the spatial embedding on %d captions (%d epochs)", len(captions), config.epochs)
+    class_table = SPATIAL_CLASS_TABLE[config.name]
+    captions = train_captions(config.train_scenes, config.near_radius, config.near_count, class_table)
+    log.info("training the %s embedding on %d captions (%d epochs)", config.name, len(captions), config.epochs)
     model = Word2Vec(
         sentences=[list(c) for c in captions],
         vector_size=config.vector_size,
         window=config.window,
-        min_count=1,  # every class must get a vector, however rare
+        min_count=1,  # every class that occurs in a caption gets a vector, however rare
         sg=int(config.skip_gram),
         negative=config.negative,
         sample=config.sample,
@@ -230,7 +243,27 @@ def train_spatial(config: EmbeddingConfig) -> np.ndarray:
         workers=1,
         hashfxn=stable_hash,
     )
-    return np.stack([model.wv[name] for name in CLASS_NAMES]).astype(np.float32)
+    missing = [name for name in CLASS_NAMES if name not in model.wv.key_to_index]
+    if missing:
+        log.info(
+            "%d classes occur in no train scene, so have no caption, and get a neutral vector: %s",
+            len(missing),
+            ", ".join(missing),
+        )
+    rows = [neutral_vector(n, config) if n in missing else model.wv[n] for n in CLASS_NAMES]
+    return np.stack(rows).astype(np.float32)
+
+
+def neutral_vector(name: str, config: EmbeddingConfig) -> np.ndarray:
+    """The vector of a class without captions: a random unit vector, seeded by the seed and the name.
+
+    It carries no information: its cosine with any other class is noise around 0 (standard deviation
+    1/sqrt(vector_size), 0.06 at 300-d), so the context grid shows that class next to nothing, while
+    the class still has a vector of its own (the Baseline can tell two such targets apart). Seeded by
+    the name, it is the same whichever other classes lack captions."""
+    rng = np.random.default_rng([config.seed, stable_hash(name)])
+    vector = rng.standard_normal(config.vector_size)
+    return (vector / np.linalg.norm(vector)).astype(np.float32)
 
 
 # -- semantic: a committed table from a pretrained language model ---------------------------------
