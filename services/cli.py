@@ -11,6 +11,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ctxnav.config import merge
+from ctxnav.context.embeddings import EMBEDDING_NAMES
 from ctxnav.services.flags import Flag, add_config_flags, add_path_flags, config_from_flags, path_overrides
 from ctxnav.world.cache import resolve_cache_dir
 from ctxnav.world.classes import CLASSES, ROOM_TYPES
@@ -80,7 +81,7 @@ EXPERIMENT_FLAGS = (
     Flag("--frames", "learner.total_frames"),
     Flag("--num-envs", "num_envs"),
     Flag("--max-steps", "task.max_steps", help="training episode step limit (the public code's)"),
-    Flag("--embedding", "embedding.name", choices=("spatial", "semantic", "vectors")),
+    Flag("--embedding", "embedding.name", choices=EMBEDDING_NAMES),
     Flag(
         "--feature-size",
         "features.input_size",
