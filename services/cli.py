@@ -315,7 +315,26 @@ def cmd_cluster(args: argparse.Namespace) -> int:
     return run_cluster(_experiment(args, main_job_experiment()), config_from_flags(ClusterConfig, args))
 
 
-SERVICES = ("learner", "actor", "evaluator", "router", "cluster")
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """The paper's Tables I and II: the plan's cells through the cluster (resumable), or --report."""
+    from ctxnav.experiment import ExperimentConfig
+    from ctxnav.reproduce.plan import ReproduceConfig
+    from ctxnav.reproduce.report import render_report
+    from ctxnav.storage import write_text
+
+    config = config_from_flags(ReproduceConfig, args)
+    if args.report:
+        out = Path(args.report_out)
+        write_text(out, render_report(config.run_dir, out))
+        print(f"wrote {out} from the results under {config.run_dir}")
+        return 0
+    from ctxnav.services.reproduce import PlanRunner
+
+    base = ExperimentConfig(world=_world_config(args))
+    return PlanRunner(config, base, "ctxnav " + " ".join(sys.argv[1:])).run()
+
+
+SERVICES = ("learner", "actor", "evaluator", "router", "cluster", "reproduce")
 
 
 def _classes_args(p: argparse.ArgumentParser) -> None:
@@ -410,6 +429,16 @@ def _cluster_args(p: argparse.ArgumentParser) -> None:
     _add_experiment_args(p, main_job_experiment())
 
 
+def _reproduce_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.reproduce.plan import ROW_NAMES, ReproduceConfig
+
+    add_config_flags(p.add_argument_group("plan"), ReproduceConfig, file_flag=False)
+    p.add_argument("--report", action="store_true", help="only write the report from the results under --run-dir")
+    p.add_argument("--report-out", default="docs/results.md", help="where --report writes (a PNG of curves beside it)")
+    p.epilog = "rows: " + ", ".join(ROW_NAMES)
+    _add_world_args(p)
+
+
 # name: (help, flags, run). A command's flags are built only when it is the one asked for: the services'
 # flags come from their configs, whose modules import torch and zenoh, which `ctxnav classes` need not wait for.
 COMMANDS = {
@@ -429,6 +458,12 @@ COMMANDS = {
     "router": ("a Zenoh router (zenohd's job) for client-mode services on other networks", _router_args, cmd_router),
     "eval": ("evaluate a checkpoint offline and print the paper's tables", _eval_args, cmd_eval),
     "cluster": ("the main job: learner, actors and evaluator on this machine", _cluster_args, cmd_cluster),
+    "reproduce": (
+        "the paper's Tables I and II: train and evaluate each row through the cluster (resumable), then"
+        " report (--report writes docs/results.md)",
+        _reproduce_args,
+        cmd_reproduce,
+    ),
 }
 
 

@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,7 +104,23 @@ def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, 
     }
 
 
-def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
+def status_line(metrics: dict[str, float], budget: int) -> str:
+    """The cluster's periodic status line, from a scrape of the learner's /metrics."""
+    frames = metrics.get("ctxnav_env_frames_total", 0.0)
+    fps = metrics.get("ctxnav_frames_per_second", 0.0)
+    eta = f"{(budget - frames) / fps:.0f}s" if fps > 0 else "?"
+    return (
+        f"frames {frames:.0f}/{budget} ({100 * frames / budget:.1f}%) {fps:.0f} fps | version"
+        f" {metrics.get('ctxnav_weights_version', 0):.0f} | actors alive {metrics.get('ctxnav_actors_alive', 0):.0f}"
+        f" | ETA {eta}"
+    )
+
+
+def run_cluster(
+    experiment: ExperimentConfig, config: ClusterConfig, status: Callable[[dict[str, float]], str] | None = None
+) -> int:
+    """Start the cluster and watch it until Ctrl-C, SIGTERM, the deadline or the learner's end.
+    `status` makes the status line from the learner's metrics (default: `status_line`)."""
     run_dir = Path(config.run_dir)
     logs = run_dir / "logs"
     print(f"{len(experiment.scene_ids())} train scenes; actors observe them as they first need them", file=sys.stderr)
@@ -113,7 +130,7 @@ def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
     actors = config.actors if config.actors is not None else max(1, (os.cpu_count() or 2) - 1)
     procs: dict[str, ServiceProcess] = {}
     stopping = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    previous = signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     try:
         for name, (service, service_config) in service_configs(config, actors).items():
             procs[name] = start_service(
@@ -138,15 +155,19 @@ def run_cluster(experiment: ExperimentConfig, config: ClusterConfig) -> int:
             f"  Prometheus: prometheus --config.file=deploy/prometheus.yml; Ctrl-C stops everything",
             file=sys.stderr,
         )
-        _watch(procs, experiment.learner.total_frames, config, stopping)
+        budget = experiment.learner.total_frames
+        _watch(procs, status or (lambda m: status_line(m, budget)), config, stopping)
     except KeyboardInterrupt:
         print("\nstopping the cluster", file=sys.stderr)
     finally:
         _stop(procs)
+        signal.signal(signal.SIGTERM, previous)
     return 0
 
 
-def _watch(procs: dict[str, ServiceProcess], budget: int, config: ClusterConfig, stopping: list) -> None:
+def _watch(
+    procs: dict[str, ServiceProcess], status: Callable[[dict[str, float]], str], config: ClusterConfig, stopping: list
+) -> None:
     deadline = Deadline(config.max_seconds)
     last = 0.0
     while not stopping:
@@ -162,16 +183,7 @@ def _watch(procs: dict[str, ServiceProcess], budget: int, config: ClusterConfig,
                 m = scrape(LEARNER_METRICS)
             except OSError:
                 m = {}
-            frames = m.get("ctxnav_env_frames_total", 0.0)
-            fps = m.get("ctxnav_frames_per_second", 0.0)
-            eta = f"{(budget - frames) / fps:.0f}s" if fps > 0 else "?"
-            print(
-                f"frames {frames:.0f}/{budget} ({100 * frames / budget:.1f}%) {fps:.0f} fps | version"
-                f" {m.get('ctxnav_weights_version', 0):.0f} | actors alive {m.get('ctxnav_actors_alive', 0):.0f}"
-                f" | ETA {eta}",
-                file=sys.stderr,
-                flush=True,
-            )
+            print(status(m), file=sys.stderr, flush=True)
         time.sleep(0.5)
 
 

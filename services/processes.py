@@ -8,12 +8,14 @@ child reads back exactly the dataclass the parent built, with no flags in betwee
 
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
 import socket
 import subprocess
 import sys
 import urllib.request
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +50,25 @@ def service_command(
     return command
 
 
+PR_SET_PDEATHSIG = 1  # prctl(2): the signal a child gets when the thread that started it dies
+
+
+def _child_setup(nice: int) -> Callable[[], None]:
+    """What a service's child runs before exec: its niceness, and on Linux a SIGTERM when its parent
+    dies, so a launcher killed with kill -9 leaves no service behind (they checkpoint and exit)."""
+
+    def setup() -> None:
+        if nice:
+            os.nice(nice)
+        if sys.platform.startswith("linux"):
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+    return setup
+
+
 class ServiceProcess(subprocess.Popen):
-    """A started service: a `subprocess.Popen` that knows its name and where its log is."""
+    """A started service: a `subprocess.Popen` that knows its name and where its log is. It gets
+    SIGTERM if the process that started it dies (Linux)."""
 
     def __init__(
         self,
@@ -70,7 +89,7 @@ class ServiceProcess(subprocess.Popen):
                 stderr=subprocess.STDOUT,
                 env=dict(env) if env is not None else None,
                 start_new_session=new_session,
-                preexec_fn=(lambda: os.nice(nice)) if nice else None,
+                preexec_fn=_child_setup(nice),
             )
 
 

@@ -36,9 +36,11 @@ from ctxnav.learning.checkpoint import Checkpoint, CheckpointError, read_checkpo
 from ctxnav.learning.evaluate import run_episodes
 from ctxnav.learning.measures import MEASURES, summarize
 from ctxnav.learning.plots import Line, curve_image, grid_figure, trajectory_map
+from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.progress import Progress
 from ctxnav.storage import append_line, write_image, write_text
 from ctxnav.world.scene import Scene
+from ctxnav.world.task import SearchEpisode
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +106,19 @@ class EvaluationSuite:
             return exp.target_lists()  # the experiment trained on its own list: that is "known"
         return which
 
+    def episodes(
+        self, split: str, done: bool, stop: threading.Event | None = None
+    ) -> tuple[list[SearchEpisode], AgentInputs]:
+        """The fixed episode list of `split` with or without the Done signal (fresh, unplayed
+        episodes: the same list every call) and the inputs of its scenes."""
+        cfg = self.config
+        scene_set, target_set = SPLITS[split]
+        scenes, inputs = self._scene_set(scene_set, stop)
+        task = replace(self.experiment.task, max_steps=cfg.max_steps, done_signal=done)
+        sampler = make_sampler(self.experiment, scenes, task=task, targets=self._targets(target_set))
+        sampler.rng = np.random.default_rng(cfg.seed)
+        return sampler.fixed_episodes(cfg.episodes_per_pair, seed=cfg.seed), inputs
+
     def evaluate(
         self,
         model: nn.Module,
@@ -111,22 +126,20 @@ class EvaluationSuite:
         tag: str = "",
         progress_seconds: float | None = None,
         stop: threading.Event | None = None,
+        played: dict[str, dict[str, list[EpisodeStats]]] | None = None,
     ) -> dict:
         """{split: {"done" | "no_done": summary}} over the configured splits and modes.
 
         With `progress_seconds`, a status line per split and mode (episodes, rate, ETA) at most that
-        often on stderr: a full evaluation takes minutes. `stop` set meanwhile raises `Stopped`."""
+        often on stderr: a full evaluation takes minutes. `stop` set meanwhile raises `Stopped`.
+        `played`, if given, receives every finished episode as {split: {mode: [EpisodeStats]}}
+        (the reproduction's bootstrap intervals are over episodes)."""
         cfg = self.config
         results: dict[str, dict] = {}
         for split in cfg.splits:
-            scene_set, target_set = SPLITS[split]
-            scenes, inputs = self._scene_set(scene_set, stop)
             results[split] = {}
             for done in cfg.done_modes:
-                task = replace(self.experiment.task, max_steps=cfg.max_steps, done_signal=done)
-                sampler = make_sampler(self.experiment, scenes, task=task, targets=self._targets(target_set))
-                sampler.rng = np.random.default_rng(cfg.seed)
-                episodes = sampler.fixed_episodes(cfg.episodes_per_pair, seed=cfg.seed)
+                episodes, inputs = self.episodes(split, done, stop)
                 mode = "done" if done else "no_done"
                 progress = (
                     None
@@ -143,6 +156,8 @@ class EvaluationSuite:
                     stop=stop,
                 )
                 results[split][mode] = summarize(stats)
+                if played is not None:
+                    played.setdefault(split, {})[mode] = stats
                 if out_dir is not None and cfg.pictures:
                     self._pictures(
                         Path(out_dir),

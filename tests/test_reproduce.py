@@ -1,0 +1,161 @@
+"""`ctxnav reproduce`: the plan, the intervals, the report with missing cells, and a tiny plan run end
+to end through the real cluster, killed in the middle of a cell and resumed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ctxnav.learning.checkpoint import CheckpointDir
+from ctxnav.learning.measures import summarize
+from ctxnav.learning.rollout import EpisodeStats
+from ctxnav.reproduce.plan import ReproduceConfig, get_row, plan_cells
+from ctxnav.reproduce.report import render_report
+from ctxnav.reproduce.results import RESULT_FILE, bootstrap_average, find_results, read_episodes, write_result
+from ctxnav.services.launcher import LEARNER_METRICS
+from ctxnav.services.processes import scrape
+from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
+
+REPO = Path(__file__).parent.parent
+
+
+def test_the_plan_follows_the_paper_split_and_brings_in_the_rows_it_needs():
+    cells = plan_cells(ReproduceConfig(only=("ours_gt_025", "random"), budget_frames=1000))
+    names = [c.name for c in cells]
+    # Random first (table order), one seed; Ours (GT) is main: two seeds, and its 0.25 m row follows it.
+    assert names == ["random/seed0", "ours_gt/seed0", "ours_gt/seed1", "ours_gt_025/seed0", "ours_gt_025/seed1"]
+    ours = cells[1].experiment
+    assert ours.splits.train_scenes == 10 and ours.scene_indices is None and ours.targets == "known"
+    assert ours.model.name == "ours" and ours.embedding.name == "semantic" and ours.learner.total_frames == 1000
+    assert cells[2].experiment.seed == 1 and cells[0].frames == 0 and cells[3].frames == 0
+    assert get_row("ours_gt_spatial").embedding == "spatial"
+    assert plan_cells(ReproduceConfig(only=("ours_grid",)))[0].experiment.model.name == "ours_grid"
+    with pytest.raises(ValueError, match="unknown row 'ours_best'.*ours_gt"):
+        ReproduceConfig(only=("ours_best",))
+    with pytest.raises(ValueError, match="reproduce.episodes"):
+        ReproduceConfig(episodes=0)
+
+
+def test_the_bootstrap_interval_on_known_data():
+    rng = np.random.default_rng(1)
+    n = 4000
+    rooms = np.repeat(np.array(["kitchen", "bedroom"]), n)
+    values = np.concatenate([rng.random(n) < 0.3, rng.random(n) < 0.6]).astype(float)
+    lo, hi = bootstrap_average(rooms, values, resamples=4000)
+    mean = (values[:n].mean() + values[n:].mean()) / 2
+    se = np.sqrt(values[:n].var() / n + values[n:].var() / n) / 2  # the Average of two room means
+    assert lo < mean < hi and lo < 0.45 < hi
+    assert (hi - lo) == pytest.approx(2 * 1.96 * se, rel=0.1)
+    assert bootstrap_average(rooms, values, seed=5) == bootstrap_average(rooms, values, seed=5)  # fixed by seed
+    assert bootstrap_average(np.array(["a"] * 3), np.ones(3)) == (1.0, 1.0)
+
+
+def episodes_of(rooms: dict[str, float], n: int, seed: int) -> list[EpisodeStats]:
+    """n episodes per room type with the given success rates (SPL 0.5 per success)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for room, rate in rooms.items():
+        for k in range(n):
+            ok = rng.random() < rate
+            outcome = SUCCESS if ok else (LOST_FAILURE if k % 2 else DONE_FAILURE)
+            out.append(EpisodeStats(f"{room}_025", room, "Bowl", outcome, 20, 10, 0.5 if ok else 0.0, 0.0))
+    return out
+
+
+def fake_result(folder: Path, label: str, rooms: dict[str, float], seed: int = 0) -> None:
+    played = {split: {"done": episodes_of(rooms, 200, seed + k)} for k, split in enumerate(
+        ("known_scenes_known_targets", "unseen_scenes_known_targets"))}  # fmt: skip
+    results = {split: {mode: summarize(stats) for mode, stats in modes.items()} for split, modes in played.items()}
+    write_result(folder, {"label": label, "seed": seed, "results": results, "budget_frames": 1000}, played)
+
+
+def test_the_report_renders_with_missing_cells_and_checks_the_orderings(tmp_path):
+    run = tmp_path / "run"
+    fake_result(run / "cells/ours_gt/seed0", "Ours (GT)", {"kitchen": 0.8, "bedroom": 0.6})
+    fake_result(run / "cells/ours_gt/seed1", "Ours (GT)", {"kitchen": 0.7, "bedroom": 0.7}, seed=1)
+    fake_result(run / "cells/baseline/seed0", "Baseline", {"kitchen": 0.2, "bedroom": 0.1})
+    fake_result(run / "external/detector", "Ours (learned detector; ours)", {"kitchen": 0.5})  # another command's row
+    (run / "cells/gcn/seed0").mkdir(parents=True)
+    (run / "cells/gcn/seed0" / RESULT_FILE).write_text("{not json")  # a cell that broke: skipped, not fatal
+    assert len(find_results(run)) == 4
+    assert read_episodes(run / "cells/baseline/seed0", "unseen_scenes_known_targets", "no_done") is None
+    text = render_report(run, tmp_path / "docs" / "results.md")
+    table = text.split("### Unknown scenes & known objects")[1].split("###")[0]
+    ours = next(line for line in table.splitlines() if line.startswith("| Ours (GT) |"))
+    cells = [c.strip() for c in ours.split("|")[1:-1]]
+    # kitchen SPL and success (the paper's in parentheses), living room not run here, our Average over 2 rooms
+    assert cells[1].endswith("(20.0)") and cells[2].endswith("(58.5)") and cells[3] == "– (17.6)"
+    assert 65 < float(cells[10].split()[0]) < 75 and "2 (success" in cells[13] and "over 2 room type(s)" in cells[13]
+    assert "| GCN | – (5.4) |" in table and "not run" in table  # the paper's row without ours
+    assert "Ours (learned detector; ours)" in table
+    assert "| Ours (GT) above Baseline by >= 20 points" in text and "holds" in text and "not run" in text
+    baseline_gap = next(line for line in text.splitlines() if "above Baseline" in line)
+    assert baseline_gap.endswith("| holds |")
+    assert "## Failure types" in text and "## How each cell was run" in text
+
+
+BUDGET = 100_000  # frames: long enough to be killed in the middle, short enough to finish after the resume
+
+
+def learned_frames() -> float:
+    try:
+        return scrape(LEARNER_METRICS).get("ctxnav_env_frames_total", 0.0)
+    except OSError:
+        return 0.0
+
+
+@pytest.mark.cluster
+def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_path):
+    run = tmp_path / "run"
+    port = 7650
+    command = [
+        sys.executable, "-m", "ctxnav.services.cli", "reproduce", "--only", "random", "ours_grid",
+        "--rooms", "bathroom", "--budget-frames", str(BUDGET), "--episodes", "2", "--evaluations", "2",
+        "--run-dir", str(run), "--actors", "1", "--zenoh-port", str(port),
+        "--width", "160", "--height", "120", "--cache-dir", str(tmp_path / "cache"),
+    ]  # fmt: skip
+    cell = run / "cells/ours_grid/seed0"
+    first = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while learned_frames() == 0:
+            assert first.poll() is None and time.monotonic() < deadline, "the training cell never started learning"
+            time.sleep(0.5)
+        os.kill(first.pid, signal.SIGKILL)  # the launcher dies at once; its services get SIGTERM and checkpoint
+        first.wait()
+    finally:
+        if first.poll() is None:
+            first.kill()
+    random_result = run / "cells/random/seed0" / RESULT_FILE
+    assert random_result.exists() and not (cell / RESULT_FILE).exists()
+    deadline = time.monotonic() + 60
+    while CheckpointDir(cell / "checkpoints").latest(resumable=True) is None:
+        assert time.monotonic() < deadline, "the learner left no checkpoint when its launcher was killed"
+        time.sleep(0.5)
+    frames_at_kill = CheckpointDir(cell / "checkpoints").latest(resumable=True)[0].frames
+    assert 0 < frames_at_kill < BUDGET
+    random_written = random_result.stat().st_mtime_ns
+    second = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+    log = second.stderr
+    assert "cell 1 of 2 (random/seed0): done already" in log
+    resumed = int(log.split("training ours_grid (ours, not the paper's) from ")[1].split(" of")[0].replace(",", ""))
+    assert resumed >= frames_at_kill and random_result.stat().st_mtime_ns == random_written
+    assert "resumed from" in (cell / "logs/learner.log").read_text()
+    assert (cell / RESULT_FILE).exists() and (run / "results.md").exists()
+    report = subprocess.run(
+        [*command[:3], "reproduce", "--report", "--run-dir", str(run), "--report-out", str(tmp_path / "results.md")],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert report.returncode == 0, report.stderr[-2000:]
+    assert (tmp_path / "results.md").read_text() == (run / "results.md").read_text()
+    assert "ours_grid (ours, not the paper's)" in (run / "results.md").read_text()
+    third = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120)  # all done: nothing to run
+    assert third.returncode == 0 and "cell 2 of 2 (ours_grid/seed0): done already" in third.stderr
