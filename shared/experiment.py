@@ -16,11 +16,13 @@ from torch import nn
 
 from ctxnav.context.embeddings import EmbeddingConfig, load_embedding
 from ctxnav.context.grid import GridConfig
+from ctxnav.context.relations import GraphConfig, class_graph
 from ctxnav.learning.collect import RolloutCollector
 from ctxnav.learning.evaluate import Stopped
 from ctxnav.learning.learner import LearnerConfig
 from ctxnav.learning.vec_env import VecSearch
 from ctxnav.models.features import BACKBONES, FeatureConfig, FeatureExtractor, scene_features
+from ctxnav.models.gcn import GraphInputs
 from ctxnav.models.policies import ModelConfig, build_model
 from ctxnav.progress import Progress
 from ctxnav.world.cache import resolve_cache_dir
@@ -46,6 +48,7 @@ class ExperimentConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)  # the GCN's class graph (model gcn only)
     features: FeatureConfig = field(default_factory=FeatureConfig)
     num_envs: int = 16  # episode slots stepped together per actor (batched inference)
     seed: int = 0  # seeds the model's initial weights, the episodes and the action sampling
@@ -87,7 +90,7 @@ class AgentInputs:
     """Everything besides the scenes that turns states into model inputs."""
 
     cosine: np.ndarray | None  # (C, C) class similarities, for the context grid
-    target_vectors: np.ndarray | None  # (C, E) word vectors, for the Baseline's target branch
+    target_vectors: np.ndarray | None  # (C, E) word vectors: the target branch's (Baseline, GCN) and the GCN's nodes
     features: dict[str, np.ndarray] | None  # scene name -> (states, D) CNN features, of the scenes held
     feature_dim: int
     embedding_dim: int
@@ -150,9 +153,16 @@ def model_config(config: ExperimentConfig, inputs: AgentInputs | None = None) ->
     return replace(config.model, feature_dim=feature_dim, embedding_dim=embedding_dim)
 
 
+def graph_inputs(config: ExperimentConfig, inputs: AgentInputs | None = None) -> GraphInputs:
+    """The GCN's class graph (from the train scenes) and the run's word vectors (loaded ones if given)."""
+    words = inputs.target_vectors if inputs is not None else load_embedding(config.embedding).vectors
+    return GraphInputs(class_graph(config.graph, config.splits).adjacency, words)
+
+
 def make_model(config: ExperimentConfig, inputs: AgentInputs | None = None) -> nn.Module:
     torch.manual_seed(config.seed)
-    return build_model(model_config(config, inputs), config.grid)
+    graph = graph_inputs(config, inputs) if config.model.spec.class_scores else None
+    return build_model(model_config(config, inputs), config.grid, graph)
 
 
 def make_vec(config: ExperimentConfig, inputs: AgentInputs, source, num_envs: int) -> VecSearch:

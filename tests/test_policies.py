@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from ctxnav.context.grid import GridConfig
+from ctxnav.models.gcn import example_graph
 from ctxnav.models.policies import MODELS, TARGET_ID, ModelConfig, build_model, example_inputs
 
 
@@ -12,7 +13,7 @@ def inputs(spec, t=3, b=2):
 @pytest.mark.parametrize("name", list(MODELS))
 def test_every_model_maps_its_inputs_to_logits_and_values(name):
     config = ModelConfig(name=name, feature_dim=32, embedding_dim=24)
-    model = build_model(config, GridConfig())
+    model = build_model(config, GridConfig(), example_graph(24))
     logits, values, _ = model(inputs(config.spec), model.initial_state(2))
     assert logits.shape == (3, 2, 9) and values.shape == (3, 2)
     assert torch.isfinite(logits).all()

@@ -11,6 +11,7 @@ import torch
 from ctxnav.context.grid import GridConfig, build_grid, target_similarity
 from ctxnav.learning.learner import Learner, LearnerConfig
 from ctxnav.learning.rollout import Rollout
+from ctxnav.models.gcn import example_graph
 from ctxnav.models.policies import MODELS, ModelConfig, build_model, example_inputs
 from ctxnav.world.cache import default_cache_dir
 from ctxnav.world.classes import CLASS_INDEX
@@ -50,7 +51,7 @@ def bench_models(batch: int = 16, repeats: int = 200) -> list[dict]:
     for name in MODELS:
         if name == "random":
             continue
-        model = build_model(ModelConfig(name=name), GridConfig())
+        model = build_model(ModelConfig(name=name), GridConfig(), example_graph(ModelConfig().embedding_dim))
         spec = model.spec
         x = example_inputs(spec, 1, batch)
         state = model.initial_state(batch)

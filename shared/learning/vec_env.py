@@ -1,9 +1,9 @@
 """Many search episodes stepped together, producing batched model inputs (the actor's loop).
 
 This is what an actor runs: K episode slots, each reset with a fresh episode when it ends. It
-turns each state's detected boxes into a context grid for the slot's target, keeps the grid and
-feature stacks, and reports finished episodes. No gymnasium overhead: a step of K slots is K
-array look-ups plus K grid builds (about 10 us each).
+turns each state's detected boxes into a context grid for the slot's target (and, for the GCN,
+per-class scores), keeps the grid and feature stacks, and reports finished episodes. No gymnasium
+overhead: a step of K slots is K array look-ups plus K grid builds (about 10 us each).
 """
 
 from __future__ import annotations
@@ -13,8 +13,9 @@ from collections.abc import Callable
 import numpy as np
 
 from ctxnav.context.grid import GridConfig, GridStack, build_grid, target_similarity
+from ctxnav.context.relations import NUM_CLASSES, class_scores
 from ctxnav.learning.rollout import EpisodeStats
-from ctxnav.models.policies import FEATURES, GRID, TARGET, TARGET_ID, ModelSpec
+from ctxnav.models.policies import CLASS_SCORES, FEATURES, GRID, TARGET, TARGET_ID, ModelSpec
 from ctxnav.perception.detector import Detector, GroundTruthDetector
 from ctxnav.world.task import SearchEpisode
 
@@ -52,6 +53,7 @@ class VecSearch:
         self.grids = GridStack(num_envs, history, grid.size) if spec.grid else None
         dim = next(iter(features.values())).shape[1] if spec.features and features else 0
         self.feature_stack = np.zeros((num_envs, history, dim), np.float32) if spec.features else None
+        self.scores = np.zeros((num_envs, NUM_CLASSES), np.float32) if spec.class_scores else None
         # Each slot keeps its scene's feature array, so a scene that leaves `features` (a rotating
         # pool evicted it) still serves the episode running there.
         self.slot_features: list[np.ndarray | None] = [None] * num_envs
@@ -68,12 +70,22 @@ class VecSearch:
     def num_envs(self) -> int:
         return len(self.episodes)
 
-    def _grid(self, i: int) -> np.ndarray:
+    def _view(self, i: int, start: bool) -> None:
+        """The slot's current detections, once, into its grid stack (restarted at an episode's start)
+        and its class scores."""
+        if self.grids is None and self.scores is None:
+            return
         ep = self.episodes[i]
         rc = ep.scene.config.render
-        return build_grid(
-            self.detector.detect(ep.scene, ep.state), self.similarity[i], rc.width, rc.height, self.grid_size
-        )
+        boxes = self.detector.detect(ep.scene, ep.state)
+        if self.grids is not None:
+            grid = build_grid(boxes, self.similarity[i], rc.width, rc.height, self.grid_size)
+            if start:
+                self.grids.reset(i, grid)
+            else:
+                self.grids.push(i, grid)
+        if self.scores is not None:
+            self.scores[i] = class_scores(boxes, rc.width, rc.height)
 
     def _new_episode(self, i: int) -> None:
         ep = self.source()
@@ -86,14 +98,13 @@ class VecSearch:
         self.target_ids[i] = ep.target_map.class_id
         if self.grids is not None:
             self.similarity[i] = target_similarity(self.cosine, ep.target_map.class_id, self.spec.with_context)
-            self.grids.reset(i, self._grid(i))
+        self._view(i, start=True)
         if self.feature_stack is not None:
             self.slot_features[i] = self.features[ep.scene.name]
             self.feature_stack[i] = self.slot_features[i][ep.state]
 
     def _advance(self, i: int) -> None:
-        if self.grids is not None:
-            self.grids.push(i, self._grid(i))
+        self._view(i, start=False)
         if self.feature_stack is not None:
             ep = self.episodes[i]
             self.feature_stack[i, :-1] = self.feature_stack[i, 1:]
@@ -109,6 +120,8 @@ class VecSearch:
             obs[FEATURES] = self.feature_stack.copy()
         if self.spec.target_embedding:
             obs[TARGET] = self.target_vectors[ids].astype(np.float32)
+        if self.scores is not None:
+            obs[CLASS_SCORES] = self.scores.copy()
         return obs
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[EpisodeStats]]:

@@ -8,10 +8,12 @@
 | ours_grid       | context grids                                  | Ours without the visual branch (fastest) |
 | ours_no_context | as ours, grids hold only the target's boxes    | Ours (w/o context)           |
 | ours_lstm       | one grid + one frame's features, 3 LSTM layers | Ours (LSTM_3layers)          |
+| gcn             | CNN features + target embedding + class scores | GCN (Scene Priors, [2])      |
 
 Layer sizes follow the public code: context branch Conv(->8, k3) ReLU MaxPool2 Conv(8->16, k5)
 ReLU MaxPool2; visual branch FC(frames*D -> 512) ReLU; target branch FC(E -> 300) ReLU; joint
-FC(-> 512) ReLU FC(512 -> 512) ReLU; policy FC(512 -> 9) and value FC(512 -> 1).
+FC(-> 512) ReLU FC(512 -> 512) ReLU; policy FC(512 -> 9) and value FC(512 -> 1). The GCN's graph
+branch (`ctxnav.models.gcn`, docs/gcn.md) turns the current frame's per-class scores into 512 more.
 """
 
 from __future__ import annotations
@@ -23,11 +25,14 @@ import torch
 from torch import nn
 
 from ctxnav.context.grid import GridConfig
+from ctxnav.context.relations import NUM_CLASSES
+from ctxnav.models.gcn import GraphBranch, GraphInputs
 from ctxnav.world.navigation import ACTIONS
 
 NUM_ACTIONS = len(ACTIONS)
 # Input names. Every batch carries TARGET_ID (the target's class id), which also gives its shape.
 GRID, FEATURES, TARGET, TARGET_ID = "grid", "features", "target_embedding", "target_id"
+CLASS_SCORES = "class_scores"  # (C,) per class, how strongly the current frame shows it
 
 
 @dataclass(frozen=True)
@@ -39,6 +44,7 @@ class ModelSpec:
     target_embedding: bool  # the target class's word embedding
     with_context: bool = True  # grids hold similarities of all classes (False: the target only)
     recurrent: bool = False  # one frame per step and an LSTM instead of a frame stack
+    class_scores: bool = False  # the current frame's per-class scores, read by a graph over the classes
 
     def history(self, frames: int) -> int:
         """Frames stacked per input: the configured history, or 1 for recurrent models."""
@@ -52,6 +58,7 @@ MODELS: dict[str, ModelSpec] = {
     "ours_grid": ModelSpec(True, False, False),
     "ours_no_context": ModelSpec(True, True, False, with_context=False),
     "ours_lstm": ModelSpec(True, True, False, recurrent=True),
+    "gcn": ModelSpec(False, True, True, class_scores=True),
 }
 
 
@@ -65,15 +72,18 @@ def model_spec(name: str) -> ModelSpec:
 class ModelConfig:
     """A policy by name plus the sizes its inputs come in."""
 
-    name: str = "ours_grid"  # the policy: random, baseline, ours, ours_grid, ours_no_context or ours_lstm
+    name: str = "ours_grid"  # the policy: random, baseline, ours, ours_grid, ours_no_context, ours_lstm or gcn
     feature_dim: int = 1280  # CNN feature size per frame (EfficientNet-Lite0; ResNet-50 would be 2048)
-    embedding_dim: int = 300  # target word-embedding size (Baseline only)
+    embedding_dim: int = 300  # word-embedding size (Baseline and GCN)
     hidden: int = 512  # joint embedding width (public code)
     lstm_layers: int = 3  # ours_lstm only (paper: 3 stacked LSTM layers)
+    # gcn only: width of its first two graph convolutions. SAVN's 1024 takes about 3.5x the CPU time
+    # of 512 per update (docs/gcn.md), for nodes that each read one number of the frame.
+    graph_width: int = 512
 
     def __post_init__(self) -> None:
         model_spec(self.name)
-        for field_name in ("feature_dim", "embedding_dim", "hidden", "lstm_layers"):
+        for field_name in ("feature_dim", "embedding_dim", "hidden", "lstm_layers", "graph_width"):
             if getattr(self, field_name) < 1:
                 raise ValueError(f"model.{field_name} must be >= 1, got {getattr(self, field_name)}")
 
@@ -101,7 +111,7 @@ class ContextBranch(nn.Module):
 class ActorCritic(nn.Module):
     """Branches for whichever inputs the spec names, a joint embedding, optional LSTM, two heads."""
 
-    def __init__(self, config: ModelConfig, grid: GridConfig) -> None:
+    def __init__(self, config: ModelConfig, grid: GridConfig, graph: GraphInputs | None = None) -> None:
         super().__init__()
         self.config = config
         spec = config.spec
@@ -117,6 +127,11 @@ class ActorCritic(nn.Module):
         if spec.target_embedding:
             self.semantic = nn.Sequential(nn.Linear(config.embedding_dim, 300), nn.ReLU())
             width += 300
+        if spec.class_scores:
+            if graph is None:
+                raise ValueError(f"model {config.name!r} needs its class graph and word vectors (GraphInputs)")
+            self.graph = GraphBranch(graph, config.graph_width)
+            width += self.graph.out_dim
         h = config.hidden
         self.joint = nn.Sequential(nn.Linear(width, h), nn.ReLU())
         if spec.recurrent:
@@ -134,6 +149,8 @@ class ActorCritic(nn.Module):
             parts.append(self.visual(inputs[FEATURES].flatten(1)))
         if self.spec.target_embedding:
             parts.append(self.semantic(inputs[TARGET]))
+        if self.spec.class_scores:
+            parts.append(self.graph(inputs[CLASS_SCORES]))
         return self.joint(torch.cat(parts, dim=1))
 
     def initial_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -192,7 +209,13 @@ def to_tensors(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 
 
 def example_inputs(
-    spec: ModelSpec, t: int, b: int, history: int = 4, feature_dim: int = 1280, embedding_dim: int = 300
+    spec: ModelSpec,
+    t: int,
+    b: int,
+    history: int = 4,
+    feature_dim: int = 1280,
+    embedding_dim: int = 300,
+    num_classes: int = NUM_CLASSES,
 ) -> dict[str, torch.Tensor]:
     """Random inputs of the right shapes for a model (T steps of B episodes): for tests and benchmarks."""
     h = spec.history(history)
@@ -203,8 +226,11 @@ def example_inputs(
         x[FEATURES] = torch.rand(t, b, h, feature_dim)
     if spec.target_embedding:
         x[TARGET] = torch.rand(t, b, embedding_dim)
+    if spec.class_scores:
+        x[CLASS_SCORES] = torch.rand(t, b, num_classes)
     return x
 
 
-def build_model(config: ModelConfig, grid: GridConfig = GridConfig()) -> nn.Module:
-    return RandomPolicy(config, grid) if config.name == "random" else ActorCritic(config, grid)
+def build_model(config: ModelConfig, grid: GridConfig = GridConfig(), graph: GraphInputs | None = None) -> nn.Module:
+    """The named policy; `graph` (the class graph and word vectors) is needed by the GCN only."""
+    return RandomPolicy(config, grid) if config.name == "random" else ActorCritic(config, grid, graph)
