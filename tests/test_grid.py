@@ -3,7 +3,12 @@ import time
 import numpy as np
 import pytest
 
-from ctxnav.context.grid import GridConfig, GridStack, build_grid, target_similarity
+from ctxnav.context.grid import GridConfig, GridStack, build_depth_grid, build_grid, nearness, target_similarity
+from ctxnav.learning.vec_env import VecSearch
+from ctxnav.models.policies import DEPTH, GRID, MODELS
+from ctxnav.world.boxes import INSTANCE
+from ctxnav.world.classes import CLASS_NAMES
+from ctxnav.world.task import EpisodeSampler, TaskConfig
 
 
 def boxes(*rows):
@@ -78,3 +83,31 @@ def test_grid_build_speed_is_measured_not_asserted():
     for _ in range(200):
         build_grid(b, sim, 400, 300)
     assert (time.perf_counter() - t0) / 200 < 2e-3
+
+
+def test_the_depth_channel_keeps_the_nearest_object_of_each_cell():
+    b = boxes((0, 0, 0, 40, 30), (1, 0, 0, 40, 30), (2, 380, 280, 400, 300))  # two share cell (0, 0)
+    depth = build_depth_grid(b, np.array([3.0, 1.0, 0.0]), 400, 300)
+    assert depth[0, 0] == pytest.approx(0.5) and depth[15, 15] == pytest.approx(1.0)  # 1 m -> 0.5, touching -> 1
+    assert np.count_nonzero(depth) == 2 and nearness(np.array([4.0]))[0] == pytest.approx(0.2)
+    assert not build_depth_grid(boxes(), np.zeros(0), 400, 300).any()
+
+
+def test_slots_see_the_depth_of_their_state(bathroom):
+    """A depth model's observation: per cell, the nearness of the objects the boxes show, from the
+    agent's position, stacked like the grids."""
+    spec = MODELS["ours_grid_depth"]
+    sampler = EpisodeSampler([bathroom], "known", TaskConfig())
+    vec = VecSearch(sampler.sample, 4, spec, GridConfig(), cosine=np.eye(len(CLASS_NAMES), dtype=np.float32))
+    vec.step(np.zeros(4, dtype=np.int64))  # MoveAhead: the stacks' last frame is the new state
+    obs = vec.observe()
+    assert obs[DEPTH].shape == obs[GRID].shape == (4, 4, 16, 16)
+    rc = bathroom.config.render
+    for i, ep in enumerate(vec.episodes):
+        b = bathroom.boxes(ep.state)
+        position = bathroom.graph.decompose(ep.state)[0]
+        expected = build_depth_grid(b, bathroom.distances[position, b[:, INSTANCE]], rc.width, rc.height)
+        np.testing.assert_array_equal(obs[DEPTH][i, -1], expected)
+        assert (obs[DEPTH][i, -1] > 0).sum() == (
+            build_grid(b, np.ones(len(CLASS_NAMES)), rc.width, rc.height) > 0
+        ).sum()

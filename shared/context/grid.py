@@ -45,6 +45,13 @@ def target_similarity(cosine: np.ndarray, target: int, with_context: bool = True
     return values
 
 
+def _cells(boxes: np.ndarray, width: int, height: int, size: int) -> np.ndarray:
+    """The flat cell index of each box centre."""
+    rows = np.minimum((size * (boxes[:, Y1] + boxes[:, Y2])) // (2 * height), size - 1)
+    cols = np.minimum((size * (boxes[:, X1] + boxes[:, X2])) // (2 * width), size - 1)
+    return rows * size + cols
+
+
 def build_grid(
     boxes: np.ndarray, similarity: np.ndarray, width: int, height: int, size: int = 16, out: np.ndarray | None = None
 ) -> np.ndarray:
@@ -54,9 +61,22 @@ def build_grid(
         grid.fill(0.0)
     if len(boxes) == 0:
         return grid
-    rows = np.minimum((size * (boxes[:, Y1] + boxes[:, Y2])) // (2 * height), size - 1)
-    cols = np.minimum((size * (boxes[:, X1] + boxes[:, X2])) // (2 * width), size - 1)
-    np.maximum.at(grid.reshape(-1), rows * size + cols, similarity[boxes[:, CLASS_ID]])
+    np.maximum.at(grid.reshape(-1), _cells(boxes, width, height, size), similarity[boxes[:, CLASS_ID]])
+    return grid
+
+
+def nearness(distance: np.ndarray) -> np.ndarray:
+    """1 / (1 + metres): 1 at the agent, 0.5 at the paper's 1 m visibility range, towards 0 far away;
+    finest where Done is decided (an empty cell is 0: nothing there)."""
+    return (1.0 / (1.0 + np.maximum(distance, 0.0))).astype(np.float32)
+
+
+def build_depth_grid(boxes: np.ndarray, distances: np.ndarray, width: int, height: int, size: int = 16) -> np.ndarray:
+    """The depth channel (paper V-C's named future work for done failures): per cell, the `nearness`
+    of the nearest object whose box centre falls there; `distances` (N,) metres to each box's object."""
+    grid = np.zeros((size, size), np.float32)
+    if len(boxes):
+        np.maximum.at(grid.reshape(-1), _cells(boxes, width, height, size), nearness(distances))
     return grid
 
 

@@ -12,11 +12,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ctxnav.context.grid import GridConfig, GridStack, build_grid, target_similarity
+from ctxnav.context.grid import GridConfig, GridStack, build_depth_grid, build_grid, target_similarity
 from ctxnav.context.relations import NUM_CLASSES, class_scores
 from ctxnav.learning.rollout import EpisodeStats
-from ctxnav.models.policies import CLASS_SCORES, FEATURES, GRID, TARGET, TARGET_ID, ModelSpec
+from ctxnav.models.policies import CLASS_SCORES, DEPTH, FEATURES, GRID, TARGET, TARGET_ID, ModelSpec
 from ctxnav.perception.detector import Detector, GroundTruthDetector
+from ctxnav.world.boxes import INSTANCE
 from ctxnav.world.task import SearchEpisode
 
 
@@ -51,6 +52,7 @@ class VecSearch:
         self.detector = detector or GroundTruthDetector()
         history = spec.history(grid.history)
         self.grids = GridStack(num_envs, history, grid.size) if spec.grid else None
+        self.depths = GridStack(num_envs, history, grid.size) if spec.depth else None
         dim = next(iter(features.values())).shape[1] if spec.features and features else 0
         self.feature_stack = np.zeros((num_envs, history, dim), np.float32) if spec.features else None
         self.scores = np.zeros((num_envs, NUM_CLASSES), np.float32) if spec.class_scores else None
@@ -80,10 +82,15 @@ class VecSearch:
         boxes = self.detector.detect(ep.scene, ep.state)
         if self.grids is not None:
             grid = build_grid(boxes, self.similarity[i], rc.width, rc.height, self.grid_size)
-            if start:
-                self.grids.reset(i, grid)
-            else:
-                self.grids.push(i, grid)
+            (self.grids.reset if start else self.grids.push)(i, grid)
+        if self.depths is not None:
+            # Metres from the agent's position to each detected object (the scene's geometry, as a depth
+            # sensor would range it); a learned detector would read a depth image instead.
+            position = ep.scene.graph.decompose(ep.state)[0]
+            depth = build_depth_grid(
+                boxes, ep.scene.distances[position, boxes[:, INSTANCE]], rc.width, rc.height, self.grid_size
+            )
+            (self.depths.reset if start else self.depths.push)(i, depth)
         if self.scores is not None:
             self.scores[i] = class_scores(boxes, rc.width, rc.height)
 
@@ -116,6 +123,8 @@ class VecSearch:
         obs = {TARGET_ID: ids}
         if self.grids is not None:
             obs[GRID] = self.grids.grids.copy()
+        if self.depths is not None:
+            obs[DEPTH] = self.depths.grids.copy()
         if self.feature_stack is not None:
             obs[FEATURES] = self.feature_stack.copy()
         if self.spec.target_embedding:

@@ -9,6 +9,8 @@
 | ours_no_context | as ours, grids hold only the target's boxes    | Ours (w/o context)           |
 | ours_lstm       | one grid + one frame's features, 3 LSTM layers | Ours (LSTM_3layers)          |
 | gcn             | CNN features + target embedding + class scores | GCN (Scene Priors, [2])      |
+| ours_depth      | as ours, grids with a depth channel            | the paper's future work (V-C) |
+| ours_grid_depth | as ours_grid, grids with a depth channel       | ours (cheapest depth test)   |
 
 Layer sizes follow the public code: context branch Conv(->8, k3) ReLU MaxPool2 Conv(8->16, k5)
 ReLU MaxPool2; visual branch FC(frames*D -> 512) ReLU; target branch FC(E -> 300) ReLU; joint
@@ -33,6 +35,7 @@ NUM_ACTIONS = len(ACTIONS)
 # Input names. Every batch carries TARGET_ID (the target's class id), which also gives its shape.
 GRID, FEATURES, TARGET, TARGET_ID = "grid", "features", "target_embedding", "target_id"
 CLASS_SCORES = "class_scores"  # (C,) per class, how strongly the current frame shows it
+DEPTH = "depth_grid"  # stacked like GRID: per cell the nearness of the nearest object there
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,7 @@ class ModelSpec:
     with_context: bool = True  # grids hold similarities of all classes (False: the target only)
     recurrent: bool = False  # one frame per step and an LSTM instead of a frame stack
     class_scores: bool = False  # the current frame's per-class scores, read by a graph over the classes
+    depth: bool = False  # a second grid channel: how near the nearest object in each cell is (for Done)
 
     def history(self, frames: int) -> int:
         """Frames stacked per input: the configured history, or 1 for recurrent models."""
@@ -59,6 +63,8 @@ MODELS: dict[str, ModelSpec] = {
     "ours_no_context": ModelSpec(True, True, False, with_context=False),
     "ours_lstm": ModelSpec(True, True, False, recurrent=True),
     "gcn": ModelSpec(False, True, True, class_scores=True),
+    "ours_depth": ModelSpec(True, True, False, depth=True),
+    "ours_grid_depth": ModelSpec(True, False, False, depth=True),
 }
 
 
@@ -72,7 +78,8 @@ def model_spec(name: str) -> ModelSpec:
 class ModelConfig:
     """A policy by name plus the sizes its inputs come in."""
 
-    name: str = "ours_grid"  # the policy: random, baseline, ours, ours_grid, ours_no_context, ours_lstm or gcn
+    name: str = "ours_grid"  # the policy: random, baseline, ours, ours_grid, ours_no_context, ours_lstm, gcn,
+    # ours_depth or ours_grid_depth
     feature_dim: int = 1280  # CNN feature size per frame (EfficientNet-Lite0; ResNet-50 would be 2048)
     embedding_dim: int = 300  # word-embedding size (Baseline and GCN)
     hidden: int = 512  # joint embedding width (public code)
@@ -119,7 +126,7 @@ class ActorCritic(nn.Module):
         frames = spec.history(grid.history)
         width = 0
         if spec.grid:
-            self.context = ContextBranch(frames, grid.size)
+            self.context = ContextBranch(frames * (2 if spec.depth else 1), grid.size)
             width += self.context.out_dim
         if spec.features:
             self.visual = nn.Sequential(nn.Linear(frames * config.feature_dim, 512), nn.ReLU())
@@ -144,7 +151,8 @@ class ActorCritic(nn.Module):
     def embed(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
         parts = []
         if self.spec.grid:
-            parts.append(self.context(inputs[GRID]))
+            grids = torch.cat([inputs[GRID], inputs[DEPTH]], dim=1) if self.spec.depth else inputs[GRID]
+            parts.append(self.context(grids))
         if self.spec.features:
             parts.append(self.visual(inputs[FEATURES].flatten(1)))
         if self.spec.target_embedding:
@@ -222,6 +230,8 @@ def example_inputs(
     x = {TARGET_ID: torch.zeros(t, b, dtype=torch.int64)}
     if spec.grid:
         x[GRID] = torch.rand(t, b, h, 16, 16)
+    if spec.depth:
+        x[DEPTH] = torch.rand(t, b, h, 16, 16)
     if spec.features:
         x[FEATURES] = torch.rand(t, b, h, feature_dim)
     if spec.target_embedding:

@@ -57,6 +57,9 @@ ROWS: tuple[Row, ...] = (
     Row("ours_gt_no_context", "Ours (GT & w/o context)", "ours_no_context", main=True),
     Row("ours_gt_lstm", "Ours (LSTM_3layers)", "ours_lstm"),
     Row("ours_grid", "ours_grid (ours, not the paper's)", "ours_grid", embedding="spatial", paper=False),
+    # The paper's named future work for done failures (the target in view but too far): a depth channel.
+    Row("ours_gt_depth", "Ours (GT + depth; ours)", "ours_depth", paper=False),
+    Row("ours_grid_depth", "ours_grid + depth (ours)", "ours_grid_depth", embedding="spatial", paper=False),
     Row(
         "ours_gt_025",
         "Ours (GT) @ 0.25m",

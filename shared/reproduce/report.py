@@ -314,6 +314,17 @@ def _no_done_easier(get):
     return f"{fa.average[1]:.1f}% without Done vs {fb.average[1]:.1f}% with", fa.average[1] > fb.average[1]
 
 
+def _depth(with_depth: str, without: str) -> Callable:
+    def check(get):
+        fa, fb = get(with_depth, UNSEEN, "done"), get(without, UNSEEN, "done")
+        if fa is None or fb is None:
+            return None
+        a, b = fa.failures["done_failure"], fb.failures["done_failure"]
+        return f"done failures {a:.1f}% with depth vs {b:.1f}% without", a < b
+
+    return check
+
+
 CLAIMS = (
     Claim("Ours (GT) above Baseline by >= 20 points of success on unseen scenes (paper 55.9 vs 17.2)",
           _gap("Ours (GT)", "Baseline", 20)),
@@ -327,6 +338,10 @@ CLAIMS = (
     Claim("Trained at 0.5 m, success falls at finer steps (paper 55.9 > 45.4 > 39.9)", _discretisation),
     Claim("Ours (GT & spatial) about Ours (GT) (paper 58.5 vs 55.9)",
           _gap("Ours (GT & spatial)", "Ours (GT)", -5)),
+    Claim("Depth cuts done failures (the paper's future work): Ours (GT + depth) against Ours (GT)",
+          _depth("Ours (GT + depth; ours)", "Ours (GT)")),
+    Claim("Depth cuts done failures, grid-only models: ours_grid + depth against ours_grid",
+          _depth("ours_grid + depth (ours)", "ours_grid (ours, not the paper's)")),
     Claim("Goal of the issue (our world): Ours (GT) success >= 60% and SPL >= 25 (paper 55.9 / 18.9)", _goal),
 )  # fmt: skip
 
