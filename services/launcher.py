@@ -35,6 +35,7 @@ from ctxnav.world.preview import scene_preview
 from ctxnav.world.scene import Scene
 
 LEARNER_METRICS, EVALUATOR_METRICS, FIRST_ACTOR_METRICS = 9100, 9102, 9110  # as deploy/prometheus.yml scrapes
+EVALUATOR_OFFSET, FIRST_ACTOR_OFFSET = EVALUATOR_METRICS - LEARNER_METRICS, FIRST_ACTOR_METRICS - LEARNER_METRICS
 ACTOR_TARGETS = "prometheus-actors.json"  # in the run dir; deploy/prometheus.yml reads runs/local/'s (file_sd_configs)
 PREVIEWS_PER_ROOM = 2  # train scenes per room type previewed before the services start (about 0.3 s each)
 
@@ -49,6 +50,8 @@ class ClusterConfig:
     validation: bool = False  # the evaluator also runs the validation scenes and keeps eval/best.pt
     max_seconds: float | None = None  # stop the cluster after this long (None: at the frame budget, or Ctrl-C)
     status_seconds: float = 10.0  # seconds between status lines
+    metrics_port: int = LEARNER_METRICS  # the learner's /metrics; the evaluator's is 2 above, the actors' from 10
+    # above (the defaults are what deploy/prometheus.yml scrapes; move them to run two clusters on one host)
 
 
 def write_actor_targets(path: Path, ports: list[int]) -> None:
@@ -77,7 +80,7 @@ def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, 
             LearnerServiceConfig(
                 run=config.run,
                 listen=endpoint,
-                metrics_port=LEARNER_METRICS,
+                metrics_port=config.metrics_port,
                 checkpoint_dir=str(run_dir / "checkpoints"),
             ),
         ),
@@ -85,7 +88,10 @@ def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, 
             f"actor-{i}": (
                 "actor",
                 ActorServiceConfig(
-                    run=config.run, connect=endpoint, actor_id=f"local-{i}", metrics_port=FIRST_ACTOR_METRICS + i
+                    run=config.run,
+                    connect=endpoint,
+                    actor_id=f"local-{i}",
+                    metrics_port=config.metrics_port + FIRST_ACTOR_OFFSET + i,
                 ),
             )
             for i in range(actors)
@@ -95,7 +101,7 @@ def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, 
             EvaluatorServiceConfig(
                 run=config.run,
                 connect=endpoint,
-                metrics_port=EVALUATOR_METRICS,
+                metrics_port=config.metrics_port + EVALUATOR_OFFSET,
                 out_dir=str(run_dir / "eval"),
                 every_frames=config.eval_every_frames,
                 validation=config.validation,
@@ -144,11 +150,12 @@ def run_cluster(
                 nice=10 if service == "evaluator" else 0,  # acting and learning come first on a busy machine
             )
         targets = run_dir / ACTOR_TARGETS
-        write_actor_targets(targets, [FIRST_ACTOR_METRICS + i for i in range(actors)])
+        first_actor = config.metrics_port + FIRST_ACTOR_OFFSET
+        write_actor_targets(targets, [first_actor + i for i in range(actors)])
         print(
             f"run {config.run!r}: learner on {endpoint}, {actors} actor(s), evaluator; logs in {logs}/\n"
-            f"  metrics: learner http://127.0.0.1:{LEARNER_METRICS}/metrics, evaluator"
-            f" http://127.0.0.1:{EVALUATOR_METRICS}/metrics, actors from port {FIRST_ACTOR_METRICS}"
+            f"  metrics: learner http://127.0.0.1:{config.metrics_port}/metrics, evaluator"
+            f" http://127.0.0.1:{config.metrics_port + EVALUATOR_OFFSET}/metrics, actors from port {first_actor}"
             f" (Prometheus targets in {targets})\n"
             f"  reports: {run_dir / 'eval'}/table.md, history.png and results.jsonl;"
             f" checkpoints in {run_dir / 'checkpoints'}\n"
@@ -180,7 +187,7 @@ def _watch(
         if now - last >= config.status_seconds:
             last = now
             try:
-                m = scrape(LEARNER_METRICS)
+                m = scrape(config.metrics_port)
             except OSError:
                 m = {}
             print(status(m), file=sys.stderr, flush=True)

@@ -128,6 +128,7 @@ class PlanRunner:
             run_dir=str(folder),
             actors=cfg.actors,
             zenoh_port=cfg.zenoh_port,
+            metrics_port=cfg.metrics_port,
             eval_every_frames=cfg.eval_every_frames,
             validation=True,
         )

@@ -19,7 +19,6 @@ from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.reproduce.plan import ReproduceConfig, get_row, plan_cells
 from ctxnav.reproduce.report import render_report
 from ctxnav.reproduce.results import RESULT_FILE, bootstrap_average, find_results, read_episodes, write_result
-from ctxnav.services.launcher import LEARNER_METRICS
 from ctxnav.services.processes import scrape
 from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
 
@@ -102,11 +101,12 @@ def test_the_report_renders_with_missing_cells_and_checks_the_orderings(tmp_path
 
 
 BUDGET = 100_000  # frames: long enough to be killed in the middle, short enough to finish after the resume
+METRICS = 9300  # the cells' learner /metrics: off the main job's 9100, so a cluster running beside does not matter
 
 
 def learned_frames() -> float:
     try:
-        return scrape(LEARNER_METRICS).get("ctxnav_env_frames_total", 0.0)
+        return scrape(METRICS).get("ctxnav_env_frames_total", 0.0)
     except OSError:
         return 0.0
 
@@ -118,7 +118,7 @@ def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_
     command = [
         sys.executable, "-m", "ctxnav.services.cli", "reproduce", "--only", "random", "ours_grid",
         "--rooms", "bathroom", "--budget-frames", str(BUDGET), "--episodes", "2", "--evaluations", "2",
-        "--run-dir", str(run), "--actors", "1", "--zenoh-port", str(port),
+        "--run-dir", str(run), "--actors", "1", "--zenoh-port", str(port), "--metrics-port", str(METRICS),
         "--width", "160", "--height", "120", "--cache-dir", str(tmp_path / "cache"),
     ]  # fmt: skip
     cell = run / "cells/ours_grid/seed0"

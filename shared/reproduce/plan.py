@@ -103,6 +103,7 @@ class ReproduceConfig:
     rooms: tuple[str, ...] = ROOM_TYPES  # room types (the paper's four; fewer for a quick plan)
     actors: int | None = None  # actor processes per cell (None: one per CPU beyond the learner's)
     zenoh_port: int = 7447  # the cells' learner endpoint on 127.0.0.1
+    metrics_port: int = 9100  # the cells' learner /metrics (evaluator +2, actors +10): move it beside another cluster
 
     def __post_init__(self) -> None:
         for name in ("budget_frames", "seeds", "main_seeds", "episodes", "evaluations"):
