@@ -51,6 +51,7 @@ def service_command(
 
 
 PR_SET_PDEATHSIG = 1  # prctl(2): the signal a child gets when the thread that started it dies
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None  # loaded before any fork
 
 
 def _child_setup(nice: int) -> Callable[[], None]:
@@ -60,8 +61,8 @@ def _child_setup(nice: int) -> Callable[[], None]:
     def setup() -> None:
         if nice:
             os.nice(nice)
-        if sys.platform.startswith("linux"):
-            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if _LIBC is not None:
+            _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
     return setup
 
