@@ -324,8 +324,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     config = config_from_flags(ReproduceConfig, args)
     if args.report:
-        out = Path(args.report_out)
-        write_text(out, render_report(config.run_dir, out))
+        out, notes = Path(args.report_out), Path(args.notes)
+        write_text(out, render_report(config.run_dir, out, notes.read_text() if notes.exists() else None))
         print(f"wrote {out} from the results under {config.run_dir}")
         return 0
     from ctxnav.services.reproduce import PlanRunner
@@ -435,6 +435,9 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
     add_config_flags(p.add_argument_group("plan"), ReproduceConfig, file_flag=False)
     p.add_argument("--report", action="store_true", help="only write the report from the results under --run-dir")
     p.add_argument("--report-out", default="docs/results.md", help="where --report writes (a PNG of curves beside it)")
+    p.add_argument(
+        "--notes", default="docs/results-notes.md", help="markdown written by hand that --report includes, if present"
+    )
     p.epilog = "rows: " + ", ".join(ROW_NAMES)
     _add_world_args(p)
 

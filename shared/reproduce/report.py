@@ -353,8 +353,9 @@ def _gap_splits(get):
     return f"{fa.average[1]:.1f}% known vs {fb.average[1]:.1f}% unseen", fa.average[1] > fb.average[1] + 10
 
 
-def render_report(run_dir: str | Path, out: str | Path) -> str:
-    """docs/results.md's text from the results under `run_dir`; the curves go beside `out` as PNG."""
+def render_report(run_dir: str | Path, out: str | Path, notes: str | None = None) -> str:
+    """docs/results.md's text from the results under `run_dir`; the curves go beside `out` as PNG.
+    `notes` (markdown written by hand: what the figures mean) go after the orderings."""
     from ctxnav.storage import write_image
 
     rows = collect(run_dir)
@@ -388,6 +389,8 @@ def render_report(run_dir: str | Path, out: str | Path) -> str:
         claims.append(f"| {claim.text} | {'–' if result is None else result[0]} | {verdict} |")
     parts += ["## What reproduces (orderings first)", "", "| The paper | ours | verdict |", "| --- | --- | --- |",
               *claims, ""]  # fmt: skip
+    if notes:
+        parts += [notes.strip(), ""]
     failures = failure_table(rows)
     if failures:
         parts += ["## Failure types (unknown scenes, known objects, with Done)", "", *failures, ""]
