@@ -70,3 +70,17 @@ def wait_for_training(metric, learner, actors: list, procs, version: int = 5, ac
         lambda: min(metric(actor, "ctxnav_weights_version", service="actor") for actor in actors) >= actor_version,
         procs=procs,
     )
+
+
+def record_layouts(monkeypatch, module) -> list[tuple[str, int]]:
+    """Which (room, index) layouts `module` builds from now on (its `generate_layout`, recorded)."""
+    from ctxnav.world.layout import generate_layout
+
+    read: list[tuple[str, int]] = []
+
+    def recording(room: str, index: int):
+        read.append((room, index))
+        return generate_layout(room, index)
+
+    monkeypatch.setattr(module, "generate_layout", recording)
+    return read

@@ -34,6 +34,7 @@ from ctxnav.storage import write_npz
 from ctxnav.world.classes import CLASS_INDEX, CLASS_NAMES, CLASSES, ROOM_TYPES, get_class
 from ctxnav.world.layout import generate_layout
 from ctxnav.world.rooms import Splits
+from tests.helpers import record_layouts
 
 # Small enough to train in a fraction of a second; the default settings are trained once below.
 TINY = EmbeddingConfig(vector_size=16, epochs=10, train_scenes=1)
@@ -173,13 +174,7 @@ def _train_layout_captions(train_scenes: int) -> tuple:
 
 
 def test_only_train_scenes_are_read(monkeypatch):
-    read = []
-
-    def recording(room, index):
-        read.append((room, index))
-        return generate_layout(room, index)
-
-    monkeypatch.setattr(captions, "generate_layout", recording)
+    read = record_layouts(monkeypatch, captions)
     corpus = captions.observed_captions.__wrapped__(2, 1.5, 3)
     assert sorted(read) == sorted((room, i) for room in ROOM_TYPES for i in range(2))
     assert corpus == _train_layout_captions(2)

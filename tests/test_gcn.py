@@ -22,19 +22,14 @@ from ctxnav.world.classes import CLASS_INDEX, CLASS_NAMES, ROOM_TYPES
 from ctxnav.world.layout import generate_layout
 from ctxnav.world.rooms import Splits
 from ctxnav.world.task import EpisodeSampler, TaskConfig
+from tests.helpers import record_layouts
 
 C = len(CLASS_NAMES)
 GCN = ModelConfig(name="gcn", feature_dim=16, embedding_dim=24, graph_width=32)
 
 
 def test_the_graph_reads_only_the_train_scenes(monkeypatch):
-    read = []
-
-    def recording(room, index):
-        read.append((room, index))
-        return generate_layout(room, index)
-
-    monkeypatch.setattr(relations, "generate_layout", recording)
+    read = record_layouts(monkeypatch, relations)
     relations.class_graph.__wrapped__(GraphConfig(train_scenes=3))  # past the per-process cache
     assert sorted(read) == sorted((room, i) for room in ROOM_TYPES for i in (0, 1, 2))
     held_out = set(Splits().indices("validation")) | set(Splits().indices("test"))
