@@ -263,6 +263,8 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     """Offline: the same evaluation as the evaluator service, for one checkpoint (file or folder)."""
+    import torch
+
     from ctxnav.config import from_dict
     from ctxnav.evaluation import PAPER_EPISODES, EvalConfig, EvaluationSuite, markdown_table, write_reports
     from ctxnav.experiment import ExperimentConfig, make_model, with_local_cache
@@ -279,6 +281,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         experiment = merge(experiment, {"world": {"render": {"box_pass": args.box_pass}}})
     model = make_model(experiment)
     model.load_state_dict(checkpoint.model)
+    # Small networks, batches of 16: one thread is fastest, and on a busy machine a second one that
+    # waits for a core made a 250-episode evaluation 25 times slower (docs/benchmarks.md).
+    torch.set_num_threads(1)
     eval_config = merge(EvalConfig(), path_overrides(args, EVAL_FLAGS))
     if args.full:
         eval_config = merge(eval_config, {"episodes_per_pair": PAPER_EPISODES})

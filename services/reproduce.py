@@ -74,6 +74,7 @@ class PlanRunner:
     def run(self) -> int:
         """0 when every cell has its result; 130 when interrupted (run the same command to resume)."""
         previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+        torch.set_num_threads(1)  # evaluations: small networks, and a waiting second thread costs 25x on a busy host
         try:
             for k, cell in enumerate(self.cells, 1):
                 folder = cell_folder(self.config, cell)
@@ -183,7 +184,6 @@ class PlanRunner:
               f" {self.config.episodes} episodes per scene and target", file=sys.stderr)  # fmt: skip
         start = time.monotonic()
         played: Played = {}
-        torch.set_num_threads(1)
         results = suite.evaluate(model, folder / "final" / "pictures", progress_seconds=10.0, played=played)
         eval_seconds = time.monotonic() - start
         version, weights_frames = (checkpoint.version, checkpoint.frames) if checkpoint else (0, 0)
