@@ -19,11 +19,20 @@ so a message is only ever maps, lists, strings, numbers and bytes.
 
 | kind       | fields                                                                                 |
 | ---------- | -------------------------------------------------------------------------------------- |
-| rollout    | actor_id, policy_version, frames (T*B), observations {name: array}, actions, rewards,  |
-|            | dones, behaviour_logp, starts, initial_state (null or [h, c]), episodes [EpisodeStats] |
+| rollout    | actor_id, policy_version, frames (T*B), observations {name: array}, stacks {name:     |
+|            | {head, newest}}, actions, rewards, dones, behaviour_logp, starts, initial_state (null  |
+|            | or [h, c]), episodes [EpisodeStats]                                                    |
 | weights    | version, frames, model (ModelConfig as plain data), state {name: float32 array}        |
 | config     | config (ExperimentConfig as plain data)                                                |
 | evaluation | version, frames, split, results (nested map of numbers and strings)                    |
+
+Frame stacks (`STACKED`: grids, depth grids, CNN features; (T+1, B, H, ...) in a rollout) repeat
+each frame H times over H steps, so a stack that follows `GridStack`'s rule (an episode's first
+step holds its frame H times, every later step drops the oldest and appends one) travels as
+`stacks[name]`: `head` (B, H, ...), step 0's stacks, and `newest` (T, B, ...), the frame each later
+step appended; the decoder rebuilds the stacks from them and `starts`. That is H(T+1)/(H+T)
+times fewer bytes (2.7x for T = 5, H = 4). The encoder checks that the rebuilt stacks equal the
+rollout's; any that do not (and every other observation) travel whole in `observations`.
 
 Decoders check the size first (before unpacking, `DEFAULT_LIMITS` or `max_bytes`), then kind,
 schema version, every field's type, arrays (dtype, shape, byte length) and that every float is
@@ -75,14 +84,14 @@ import zenoh
 
 from ctxnav.config import from_dict, to_dict
 from ctxnav.experiment import ExperimentConfig
-from ctxnav.learning.rollout import EpisodeStats, Rollout
-from ctxnav.models.policies import ModelConfig
+from ctxnav.learning.rollout import EpisodeStats, Rollout, all_finite
+from ctxnav.models.policies import STACKED, ModelConfig
 from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
 
 log = logging.getLogger(__name__)
 
 # Bump SCHEMA when any message layout changes: a peer on another schema is dropped, never guessed at.
-SCHEMA = 2  # 2: weights carry the learner's frame count
+SCHEMA = 3  # 2: weights carry the learner's frame count; 3: rollouts send frame stacks as their newest frames
 ROLLOUT, WEIGHTS, CONFIG, EVALUATION = "rollout", "weights", "config", "evaluation"
 MiB = 1 << 20
 DEFAULT_LIMITS: Mapping[str, int] = MappingProxyType(
@@ -277,12 +286,20 @@ def encode_rollout(actor_id: str, rollout: Rollout, episodes: Sequence[EpisodeSt
     check_name("actor id", actor_id)
     rollout.validate()
     state = rollout.initial_state
+    observations, stacks = {}, {}
+    for name, arr in rollout.observations.items():
+        split = _split_stack(arr, rollout.starts) if name in STACKED else None
+        if split is None:
+            observations[name] = _encode_array(arr)
+        else:
+            stacks[name] = {"head": _encode_array(split[0]), "newest": _encode_array(split[1])}
     return _pack(
         ROLLOUT,
         actor_id=actor_id,
         policy_version=int(rollout.policy_version),
         frames=int(rollout.frames),
-        observations={name: _encode_array(arr) for name, arr in rollout.observations.items()},
+        observations=observations,
+        stacks=stacks,
         actions=_encode_array(rollout.actions),
         rewards=_encode_array(rollout.rewards),
         dones=_encode_array(rollout.dones),
@@ -294,7 +311,7 @@ def encode_rollout(actor_id: str, rollout: Rollout, episodes: Sequence[EpisodeSt
 
 
 def decode_rollout(payload: bytes | zenoh.ZBytes, max_bytes: int | None = None) -> RolloutMessage:
-    """The rollout (validated), who sent it and the episodes that ended in it."""
+    """The rollout (validated, its frame stacks rebuilt), who sent it and the episodes that ended in it."""
     f = _open(payload, ROLLOUT, max_bytes)
     actor_id = f.text("actor_id")
     if not _NAME.fullmatch(actor_id):
@@ -314,6 +331,7 @@ def decode_rollout(payload: bytes | zenoh.ZBytes, max_bytes: int | None = None) 
     except ValueError as error:
         raise WireError("invalid_rollout", f"rollout from {actor_id!r}: {error}") from error
     _check_initial_state(rollout)
+    _decode_stacks(f, rollout, DEFAULT_LIMITS[ROLLOUT] if max_bytes is None else max_bytes)
     if f.integer("frames") != rollout.frames:
         f.fail("frames", f"T * B = {rollout.frames}", f.data["frames"])
     episodes = [_decode_episode(f.nested("episodes", i, item)) for i, item in enumerate(f.items("episodes"))]
@@ -514,7 +532,7 @@ def _decode_array(value: Any, path: str) -> np.ndarray:
     if dtype == "bool" and np.frombuffer(data, np.uint8).max(initial=0) > 1:
         raise WireError("bad_field", f"{path} holds bool bytes other than 0 and 1")
     arr = np.frombuffer(data, wire_dtype).reshape(shape).astype(np.dtype(dtype))
-    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+    if not all_finite(arr):
         raise WireError("non_finite", f"{path} holds non-finite values")
     return arr
 
@@ -540,6 +558,50 @@ def _check_initial_state(rollout: Rollout) -> None:
             f"rollout.initial_state must be two float32 (layers, {rollout.batch}, hidden) arrays, "
             f"got {h.dtype} {h.shape} and {c.dtype} {c.shape}",
         )
+
+
+def restack(head: np.ndarray, newest: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """A rollout's (T+1, B, H, ...) frame stacks from step 0's, `head` (B, H, ...), the frame each
+    later step appended, `newest` (T, B, ...), and `starts` (T+1, B): a step that starts an episode
+    holds its frame H times, any other its predecessor's last H-1 frames and its own (`GridStack`)."""
+    out = np.empty((len(newest) + 1, *head.shape), head.dtype)
+    out[0] = head
+    for t, frame in enumerate(newest, 1):
+        out[t, :, :-1] = out[t - 1, :, 1:]
+        out[t, :, -1] = frame
+        fresh = starts[t]
+        out[t, fresh] = frame[fresh, None]
+    return out
+
+
+def _split_stack(arr: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(head, newest) of (T+1, B, H, ...) frame stacks if `restack` gives them back exactly, else None
+    (also for H = 1, where nothing would be saved)."""
+    if arr.ndim < 3 or arr.shape[2] < 2:
+        return None
+    head, newest = arr[0], arr[1:, :, -1]
+    return (head, newest) if np.array_equal(restack(head, newest, starts), arr) else None
+
+
+def _decode_stacks(f: _Fields, rollout: Rollout, limit: int) -> None:
+    """The `stacks` field's frame stacks, rebuilt into `rollout.observations` (validated before, so
+    `starts` is (T+1, B) bool). Rebuilt, they may not exceed the message size limit, as if sent whole."""
+    t, b = rollout.length, rollout.batch
+    total = sum(arr.nbytes for arr in rollout.observations.values())
+    for name, value in f.table("stacks").items():
+        where = f"stacks[{name!r}]"
+        if name not in STACKED or name in rollout.observations:
+            f.fail(where, f"one of {', '.join(STACKED)}, not also in observations", name)
+        s = f.nested("stacks", repr(name), value)
+        head, newest = s.array("head"), s.array("newest")
+        if not (head.ndim >= 2 and head.shape[:1] == (b,) and head.shape[1] >= 1):
+            s.fail("head", f"an array ({b}, history >= 1, ...)", list(head.shape))
+        if newest.shape != (t, b, *head.shape[2:]) or newest.dtype != head.dtype:
+            s.fail("newest", f"a {head.dtype} array {[t, b, *head.shape[2:]]}", f"{newest.dtype} {list(newest.shape)}")
+        total += (t + 1) * head.nbytes
+        if total > limit:
+            raise WireError("oversized", f"rollout observations rebuilt from {where} are over {limit} bytes")
+        rollout.observations[name] = restack(head, newest, rollout.starts)
 
 
 def _decode_episode(f: _Fields) -> EpisodeStats:

@@ -15,14 +15,17 @@ import zenoh
 from ctxnav import wire
 from ctxnav.config import to_dict
 from ctxnav.context.grid import GridConfig
+from ctxnav.context.relations import NUM_CLASSES
 from ctxnav.experiment import ExperimentConfig
+from ctxnav.learning.collect import RolloutCollector
 from ctxnav.learning.learner import LearnerConfig
 from ctxnav.learning.rollout import EpisodeStats, Rollout
+from ctxnav.learning.vec_env import VecSearch
 from ctxnav.models.policies import FEATURES, GRID, TARGET_ID, ModelConfig, build_model
 from ctxnav.wire import Keys, WireError
 from ctxnav.world.render import RenderConfig
 from ctxnav.world.scene import WorldConfig
-from ctxnav.world.task import SUCCESS
+from ctxnav.world.task import SUCCESS, EpisodeSampler, TaskConfig
 from tests.helpers import free_port
 
 LSTM = ModelConfig(name="ours_lstm", feature_dim=8, hidden=16, lstm_layers=2)
@@ -247,6 +250,68 @@ def test_non_finite_values_are_refused():
     assert reason_of(wire.decode_evaluation, tamper(evaluation, ("results", "rooms", "kitchen"), float("nan"))) == (
         "non_finite"
     )
+
+
+@pytest.fixture(scope="module")
+def collected(bathroom) -> list[Rollout]:
+    """Rollouts of the actors' own collector: stacks of 4 grids and 4 (made-up, float16) feature
+    vectors, episodes of at most 3 steps so that several start inside each rollout."""
+    sampler = EpisodeSampler([bathroom], {"bathroom": ("LightSwitch", "Sink")}, TaskConfig(max_steps=3), seed=0)
+    features = {bathroom.name: np.random.default_rng(0).random((bathroom.num_states, 8)).astype(np.float16)}
+    config = ModelConfig(name="ours", feature_dim=8)
+    vec = VecSearch(sampler.sample, 4, config.spec, GridConfig(), np.eye(NUM_CLASSES, dtype=np.float32), None, features)
+    collector = RolloutCollector(vec, build_model(config, GridConfig()), 5, seed=0)
+    return [collector.collect(0)[0] for _ in range(3)]
+
+
+def test_frame_stacks_travel_as_their_newest_frames(collected):
+    assert all(r.starts[1:].any() for r in collected)  # the rebuild restarts stacks inside the rollout
+    for rollout in collected:
+        data = wire.encode_rollout("actor-1", rollout)
+        sent = msgpack.unpackb(data)
+        assert set(sent["stacks"]) == {GRID, FEATURES} and set(sent["observations"]) == {TARGET_ID}
+        assert rollout.observations[FEATURES].dtype == np.float16
+        # (T+1) H / (T + H) = 24 / 9 fewer bytes for the stacks, T = 5 steps of H = 4 frames
+        assert len(data) < 0.4 * sum(arr.nbytes for arr in rollout.observations.values())
+        assert_same_rollout(rollout, wire.decode_rollout(data).rollout)
+
+
+def test_stacks_that_break_the_stacking_rule_travel_whole(collected):
+    rollout = Rollout(**{**vars(collected[0]), "observations": dict(collected[0].observations)})
+    rollout.observations[GRID] = rollout.observations[GRID].copy()
+    rollout.observations[GRID][2, 0, 0] += 1.0  # no longer a frame its predecessor held
+    data = wire.encode_rollout("actor-1", rollout)
+    sent = msgpack.unpackb(data)
+    assert set(sent["stacks"]) == {FEATURES} and set(sent["observations"]) == {TARGET_ID, GRID}
+    assert_same_rollout(rollout, wire.decode_rollout(data).rollout)
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "reason", "match"),
+    [
+        (("stacks",), DELETE, "bad_field", "rollout.stacks is missing"),
+        (("stacks", TARGET_ID), {}, "bad_field", r"rollout.stacks\['target_id'\] must be one of grid"),
+        (("observations", GRID), as_wire(np.zeros((6, 4, 4, 16, 16), np.float32)), "bad_field", "not also in"),
+        (("stacks", GRID), [1], "bad_field", r"rollout.stacks\['grid'\] must be a map"),
+        (("stacks", GRID, "head"), DELETE, "bad_field", r"rollout.stacks\['grid'\].head is missing"),
+        (("stacks", GRID, "head"), as_wire(np.zeros((3, 4, 16, 16), np.float32)), "bad_field", "head must be"),
+        (("stacks", GRID, "head"), as_wire(np.zeros((4,), np.float32)), "bad_field", "head must be"),
+        (("stacks", GRID, "newest"), as_wire(np.zeros((4, 4, 16, 16), np.float32)), "bad_field", "newest must be"),
+        (("stacks", FEATURES, "newest"), as_wire(np.zeros((5, 4, 8), np.float32)), "bad_field", "a float16 array"),
+        (("stacks", GRID, "newest"), nan_array((5, 4, 16, 16)), "non_finite", "non-finite"),
+    ],
+)
+def test_bad_stacks_are_refused(collected, path, value, reason, match):
+    data = tamper(wire.encode_rollout("actor-1", collected[0]), path, value)
+    with pytest.raises(WireError, match=match) as info:
+        wire.decode_rollout(data)
+    assert info.value.reason == reason
+
+
+def test_stacks_rebuilt_over_the_size_limit_are_refused(collected):
+    data = wire.encode_rollout("actor-1", collected[0])
+    assert wire.decode_rollout(data, max_bytes=3 * len(data)).rollout.frames == 20
+    assert reason_of(wire.decode_rollout, data, max_bytes=len(data) + 100) == "oversized"
 
 
 @pytest.mark.parametrize(

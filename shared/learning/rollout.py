@@ -59,8 +59,16 @@ class Rollout:
         for name, arr in self.observations.items():
             if arr.shape[:2] != (t + 1, b):
                 raise ValueError(f"rollout.observations[{name!r}] must start with ({t + 1}, {b}), got {arr.shape}")
-            if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            if not all_finite(arr):
                 raise ValueError(f"rollout.observations[{name!r}] has non-finite values")
+
+
+def all_finite(arr: np.ndarray) -> bool:
+    """No inf or NaN in a float array (any other array: True). float16 is checked on its exponent
+    bits: numpy's isfinite on float16 takes 3-4x as long, for the features of every rollout."""
+    if arr.dtype == np.float16:
+        return bool(((arr.view(np.uint16) & 0x7C00) != 0x7C00).all())
+    return arr.dtype.kind != "f" or bool(np.isfinite(arr).all())
 
 
 @dataclass

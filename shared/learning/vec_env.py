@@ -53,8 +53,9 @@ class VecSearch:
         history = spec.history(grid.history)
         self.grids = GridStack(num_envs, history, grid.size) if spec.grid else None
         self.depths = GridStack(num_envs, history, grid.size) if spec.depth else None
-        dim = next(iter(features.values())).shape[1] if spec.features and features else 0
-        self.feature_stack = np.zeros((num_envs, history, dim), np.float32) if spec.features else None
+        first = next(iter(features.values())) if spec.features and features else np.zeros((0, 0), np.float16)
+        # In the features' own dtype (float16 from the cache): the model widens them.
+        self.feature_stack = np.zeros((num_envs, history, first.shape[1]), first.dtype) if spec.features else None
         self.scores = np.zeros((num_envs, NUM_CLASSES), np.float32) if spec.class_scores else None
         # Each slot keeps its scene's feature array, so a scene that leaves `features` (a rotating
         # pool evicted it) still serves the episode running there.

@@ -36,6 +36,9 @@ NUM_ACTIONS = len(ACTIONS)
 GRID, FEATURES, TARGET, TARGET_ID = "grid", "features", "target_embedding", "target_id"
 CLASS_SCORES = "class_scores"  # (C,) per class, how strongly the current frame shows it
 DEPTH = "depth_grid"  # stacked like GRID: per cell the nearness of the nearest object there
+# Inputs holding the last frames oldest first, (history, ...) per step, that restart an episode with
+# its first frame repeated (`ctxnav.context.grid.GridStack`, `VecSearch`): the wire sends them compactly.
+STACKED = (GRID, DEPTH, FEATURES)
 
 
 @dataclass(frozen=True)
@@ -154,7 +157,8 @@ class ActorCritic(nn.Module):
             grids = torch.cat([inputs[GRID], inputs[DEPTH]], dim=1) if self.spec.depth else inputs[GRID]
             parts.append(self.context(grids))
         if self.spec.features:
-            parts.append(self.visual(inputs[FEATURES].flatten(1)))
+            # float16 as the feature cache holds them (half the bytes to stack, send and batch), widened here
+            parts.append(self.visual(inputs[FEATURES].flatten(1).float()))
         if self.spec.target_embedding:
             parts.append(self.semantic(inputs[TARGET]))
         if self.spec.class_scores:
@@ -233,7 +237,7 @@ def example_inputs(
     if spec.depth:
         x[DEPTH] = torch.rand(t, b, h, 16, 16)
     if spec.features:
-        x[FEATURES] = torch.rand(t, b, h, feature_dim)
+        x[FEATURES] = torch.rand(t, b, h, feature_dim).half()  # as the feature cache holds them
     if spec.target_embedding:
         x[TARGET] = torch.rand(t, b, embedding_dim)
     if spec.class_scores:
