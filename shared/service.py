@@ -13,13 +13,16 @@ after a field is its documentation, and the command line's help (ctxnav.config.f
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
 from typing import ClassVar
 
+import torch
 import zenoh
 
 from ctxnav import wire
@@ -27,6 +30,20 @@ from ctxnav.experiment import ExperimentConfig, with_local_cache
 from ctxnav.metrics import ServiceMetrics
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # the learner's rendezvous endpoint, on loopback unless told otherwise
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt(3) parameters
+
+
+def setup_compute(threads: int = 1) -> None:
+    """torch's intra-op threads (small networks: one is fastest, and leaves the other cores to other
+    processes), and glibc's allocator told to keep what is freed. By default it hands blocks of a
+    few MB back to the kernel as they are freed (mmap, heap trimming), so each update faulted its
+    activations and gradients in afresh: 2,700 page faults and a tenth of an update of `ours`
+    (docs/benchmarks.md). The process's memory stays at its peak instead."""
+    torch.set_num_threads(threads)
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None)
+        libc.mallopt(M_MMAP_THRESHOLD, 32 << 20)  # glibc's largest; larger blocks are still mapped
+        libc.mallopt(M_TRIM_THRESHOLD, 1 << 30)
 
 
 @dataclass(frozen=True)

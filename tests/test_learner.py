@@ -9,7 +9,8 @@ from ctxnav.learning.learner import Learner, LearnerConfig
 from ctxnav.learning.measures import summarize
 from ctxnav.learning.rollout import Rollout, concatenate
 from ctxnav.learning.vec_env import VecSearch
-from ctxnav.models.policies import GRID, TARGET_ID, ModelConfig, build_model
+from ctxnav.learning.vtrace import vtrace
+from ctxnav.models.policies import GRID, TARGET_ID, ModelConfig, build_model, example_inputs, to_tensors
 from ctxnav.world.navigation import DONE
 from ctxnav.world.task import EpisodeSampler, TargetMap, TaskConfig
 
@@ -44,6 +45,47 @@ def test_an_update_changes_the_weights_and_counts():
     assert stats.applied and learner.version == 1 and learner.frames == 15
     assert any(not torch.equal(a, b) for a, b in zip(before, model.parameters()))
     assert np.isfinite([stats.loss, stats.entropy, stats.grad_norm]).all()
+
+
+def one_pass_loss(model, rollout: Rollout, cfg: LearnerConfig) -> float:
+    """The update's loss with one forward pass over all T + 1 observations, bootstrap included."""
+    t, b = rollout.length, rollout.batch
+    with torch.no_grad():
+        state = tuple(torch.from_numpy(s) for s in rollout.initial_state)
+        logits, values, _ = model(to_tensors(rollout.observations), state, torch.from_numpy(rollout.starts))
+    log_probs = torch.log_softmax(logits[:t], dim=-1)
+    logp = log_probs.gather(-1, torch.from_numpy(rollout.actions)[..., None])[..., 0]
+    discounts = cfg.gamma * (~torch.from_numpy(rollout.dones)).float()
+    rewards = torch.from_numpy(rollout.rewards)
+    targets = vtrace(logp - torch.from_numpy(rollout.behaviour_logp), discounts, rewards, values[:t], values[t])
+    policy = -(logp * targets.advantages).sum() / b
+    value = cfg.value_coef * 0.5 * ((targets.vs - values[:t]) ** 2).sum() / b
+    entropy = -(log_probs.exp() * log_probs).sum() / b
+    return float(policy + value - cfg.entropy_coef * entropy)
+
+
+def test_the_bootstrap_value_without_autograd_gives_the_one_pass_loss():
+    """The update runs the last observation (the bootstrap) apart, without autograd; here an episode
+    starts inside the rollout and at that last observation, so the LSTM state is reset there too."""
+    torch.manual_seed(0)
+    config = ModelConfig(name="ours_lstm", feature_dim=32, hidden=16, lstm_layers=2)
+    model = build_model(config, GridConfig())
+    rollout = fake_rollout(t=5, b=3)
+    rollout.observations = {k: v.numpy() for k, v in example_inputs(config.spec, 6, 3, feature_dim=32).items()}
+    rollout.starts[[2, 5], 0] = True
+    rollout.initial_state = tuple(torch.randn_like(s).numpy() for s in model.initial_state(3))
+    learner = Learner(model, LearnerConfig())
+    expected = one_pass_loss(model, rollout, learner.config)
+    assert learner.update(rollout).loss == pytest.approx(expected, rel=1e-5)
+
+
+def test_gradients_over_the_bound_are_clipped_to_it_and_others_left_alone():
+    for bound, clipped in ((1e-3, True), (1e6, False)):
+        model, learner = grid_learner(max_grad_norm=bound)
+        stats = learner.update(fake_rollout())
+        norm = float(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in model.parameters()])))
+        assert norm == pytest.approx(bound if clipped else stats.grad_norm, rel=1e-4)
+        assert (stats.grad_norm > 10 * bound) == clipped
 
 
 def test_learning_rate_decays_linearly_to_zero():

@@ -23,7 +23,7 @@ import zenoh
 from ctxnav import wire
 from ctxnav.experiment import build_agent
 from ctxnav.metrics import ActorMetrics
-from ctxnav.service import Follower, FollowerConfig, RateMeter
+from ctxnav.service import Follower, FollowerConfig, RateMeter, setup_compute
 
 POOL_LOG_SECONDS = 60.0  # seconds between the log lines on the actor's scene pool
 
@@ -86,7 +86,7 @@ class ActorService(Follower):
             return  # asked to stop while waiting for a learner
         seed = cfg.seed if cfg.seed is not None else zlib.crc32(self.actor_id.encode())
         experiment = replace(experiment, seed=seed, num_envs=cfg.num_envs or experiment.num_envs)
-        torch.set_num_threads(1)
+        setup_compute()
         agent = build_agent(experiment)
         # Held until the session closes: a declaration whose handle is dropped may be undeclared.
         token = session.liveliness().declare_token(self.keys.actor_alive(self.actor_id))

@@ -17,7 +17,6 @@ import threading
 import time
 from dataclasses import dataclass
 
-import torch
 import zenoh
 
 from ctxnav import wire
@@ -29,7 +28,7 @@ from ctxnav.learning.learner import Learner
 from ctxnav.learning.measures import summary_text
 from ctxnav.learning.rollout import concatenate
 from ctxnav.metrics import LearnerMetrics
-from ctxnav.service import RateMeter, Service, ServiceConfig
+from ctxnav.service import RateMeter, Service, ServiceConfig, setup_compute
 
 
 @dataclass(frozen=True)
@@ -170,7 +169,7 @@ class LearnerService(Service):
         return f"learner of run {cfg.run!r} on {cfg.shown(cfg.endpoints()[0])}"
 
     def work(self, session: zenoh.Session) -> None:
-        torch.set_num_threads(1)  # small networks: one thread is fastest and leaves the cores to actors
+        setup_compute()
         publisher = wire.declare_publisher(session, self.keys.weights)
         self._encode_weights()
         # Held until the session closes: a declaration whose handle is dropped may be undeclared.

@@ -135,8 +135,11 @@ class Learner:
         starts = torch.from_numpy(rollout.starts)
         state = None if rollout.initial_state is None else tuple(torch.from_numpy(s) for s in rollout.initial_state)
         self.model.train()
-        logits, values, _ = self.model(obs, state, starts)
-        logits, values, bootstrap = logits[:t_len], values[:t_len], values[t_len].detach()
+        logits, values, final = self.model({k: v[:t_len] for k, v in obs.items()}, state, starts[:t_len])
+        # The last observation only bootstraps the value: without autograd, so that the backward
+        # pass (above all the visual branch's weight gradient) runs over T steps, not T + 1.
+        with torch.no_grad():
+            bootstrap = self.model({k: v[t_len:] for k, v in obs.items()}, final, starts[t_len:])[1][0]
         actions = torch.from_numpy(rollout.actions)
         log_probs = torch.log_softmax(logits, dim=-1)
         action_logp = log_probs.gather(-1, actions[..., None])[..., 0]
@@ -172,7 +175,7 @@ class Learner:
         if not math.isfinite(stats.loss):
             return self._skip(stats, "loss")
         loss.backward()
-        grad_norm = float(nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm))
+        grad_norm = self._clip_gradients()
         stats.grad_norm = grad_norm
         if not math.isfinite(grad_norm):
             self.optimizer.zero_grad(set_to_none=True)
@@ -185,6 +188,18 @@ class Learner:
         self.frames += rollout.frames
         stats.applied = True
         return stats
+
+    def _clip_gradients(self) -> float:
+        """The gradients' total norm, scaled down to `max_grad_norm` if above, as `clip_grad_norm_`
+        does; unlike it, gradients within the bound are left alone instead of multiplied by 1.0
+        (a pass over every gradient on each update, docs/benchmarks.md)."""
+        grads = [p.grad for p in self.model.parameters() if p.grad is not None]
+        norm = float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])))
+        scale = self.config.max_grad_norm / (norm + 1e-6)
+        if math.isfinite(norm) and scale < 1.0:  # a non-finite norm: the caller skips the update
+            for g in grads:
+                g.mul_(scale)
+        return norm
 
     def _skip(self, stats: UpdateStats, what: str) -> UpdateStats:
         """A non-finite loss or gradient: keep the last good weights, count it, say so."""
