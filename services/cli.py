@@ -301,12 +301,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-MAIN_JOB_TRAIN_SCENES = 40  # per room type: docs/scaling.md, where 40 generalised better than the paper's 10
+MAIN_JOB_TRAIN_SCENES = 160  # per room type: docs/scaling.md, where 160 gave the best SPL on unseen scenes
 
 
 def main_job_experiment():
     """What `ctxnav cluster` trains when not told: the paper's setting but for the train pool, which is
-    40 scenes per room type instead of 10 (docs/scaling.md says why); `--train-scenes 10` is the paper's."""
+    160 scenes per room type instead of 10 (docs/scaling.md says why); `--train-scenes 10` is the paper's."""
     from ctxnav.experiment import ExperimentConfig
     from ctxnav.world.rooms import Splits
 

@@ -168,12 +168,12 @@ def test_train_rejects_unknown_names():
     assert out.returncode == 2 and "unknown object class 'Spaceship'" in out.stderr
 
 
-def test_the_main_job_trains_forty_scenes_per_room_type_unless_told():
+def test_the_main_job_trains_160_scenes_per_room_type_unless_told():
     from ctxnav.services.cli import _experiment, build_parser, main_job_experiment
 
     def experiment(*flags: str):
         return _experiment(build_parser("cluster").parse_args(["cluster", *flags]), main_job_experiment())
 
-    assert experiment().splits.train_scenes == 40 and len(experiment().scene_ids()) == 160
+    assert experiment().splits.train_scenes == 160 and len(experiment().scene_ids()) == 640
     assert experiment("--train-scenes", "10").scene_ids()[:10] == [("kitchen", i) for i in range(10)]
     assert experiment("--train-scenes", "25").scene_ids()[20:25] == [("kitchen", i) for i in range(30, 35)]
