@@ -387,8 +387,11 @@ def render_report(run_dir: str | Path, out: str | Path, notes: str | None = None
         result = claim.check(get)
         verdict = "not run" if result is None else ("holds" if result[1] else "does not hold")
         claims.append(f"| {claim.text} | {'–' if result is None else result[0]} | {verdict} |")
-    parts += ["## What reproduces (orderings first)", "", "| The paper | ours | verdict |", "| --- | --- | --- |",
-              *claims, ""]  # fmt: skip
+    covered = sorted({room for r in rows for rec in r.records for modes in rec["results"].values()
+                      for summary in modes.values() for room in summary.get("rooms", {})})  # fmt: skip
+    parts += ["## What reproduces (orderings first)", "",
+              f"Checked on the room types these results cover: {', '.join(covered) or 'none'} (the paper's: all four).",
+              "", "| The paper | ours | verdict |", "| --- | --- | --- |", *claims, ""]  # fmt: skip
     if notes:
         parts += [notes.strip(), ""]
     failures = failure_table(rows)
