@@ -68,8 +68,6 @@ def test_lstm_over_stretches_equals_stepping_one_step_at_a_time():
     reference = model.policy(torch.stack(outs).flatten(0, 1)).view(7, 3, -1)
     assert torch.allclose(logits, reference, atol=1e-6)
     assert torch.allclose(h, h_ref, atol=1e-6) and torch.allclose(c, c_ref, atol=1e-6)
-    # the forward pass turned oneDNN off for its LSTM only (the reference ran with it): it is back on
-    assert torch.backends.mkldnn.enabled
 
 
 def test_unknown_model_and_bad_sizes_are_named():

@@ -20,8 +20,6 @@ branch (`ctxnav.models.gcn`, docs/gcn.md) turns the current frame's per-class sc
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +29,7 @@ from torch import nn
 from ctxnav.context.grid import GridConfig
 from ctxnav.context.relations import NUM_CLASSES
 from ctxnav.models.gcn import GraphBranch, GraphInputs
+from ctxnav.models.lstm import lstm_with_resets
 from ctxnav.world.navigation import ACTIONS
 
 NUM_ACTIONS = len(ACTIONS)
@@ -181,38 +180,13 @@ class ActorCritic(nn.Module):
         t, b = inputs[TARGET_ID].shape
         x = self.embed({k: v.flatten(0, 1) for k, v in inputs.items() if k != TARGET_ID})
         if self.spec.recurrent:
-            x = x.view(t, b, -1)
-            h, c = state if state is not None else self.initial_state(b)
-            # One LSTM call per stretch of steps in which no episode starts after the first: the
-            # state is reset only at starts, and a few long calls are much faster than one per step.
-            cuts = [] if starts is None else (torch.nonzero(starts[1:].any(dim=1))[:, 0] + 1).tolist()
-            outs = []
-            with _without_onednn():
-                for lo, hi in zip([0, *cuts], [*cuts, t]):
-                    if starts is not None:
-                        keep = (~starts[lo]).float().view(1, b, 1)
-                        h, c = h * keep, c * keep
-                    y, (h, c) = self.lstm(x[lo:hi], (h, c))
-                    outs.append(y)
-            x = torch.cat(outs).flatten(0, 1)
-            state = (h, c)
+            # the whole rollout in one pass per layer, the state reset at starts (ctxnav.models.lstm)
+            state = state if state is not None else self.initial_state(b)
+            y, state = lstm_with_resets(self.lstm, x.view(t, b, -1), state, starts)
+            x = y.flatten(0, 1)
         else:
             x = self.fc(x)
         return self.policy(x).view(t, b, -1), self.value(x).view(t, b), state
-
-
-@contextlib.contextmanager
-def _without_onednn() -> Iterator[None]:
-    """torch's own CPU LSTM kernels instead of oneDNN's, which torch picks by default: they are
-    faster per update and per acting step, and their cost does not grow with each stretch the LSTM
-    is called on (docs/benchmarks.md). The backward pass follows the forward's kernels. The
-    convolutions keep oneDNN, faster for them in an update."""
-    before = torch.backends.mkldnn.enabled
-    torch.backends.mkldnn.enabled = False
-    try:
-        yield
-    finally:
-        torch.backends.mkldnn.enabled = before
 
 
 class RandomPolicy(nn.Module):

@@ -1,0 +1,46 @@
+"""The rollout LSTM (ctxnav.models.lstm): torch's LSTM function, its own backward pass."""
+
+import torch
+
+from ctxnav.models.lstm import _Layer, lstm_with_resets
+
+
+def test_one_layer_passes_gradcheck_with_resets():
+    torch.manual_seed(0)
+    t, b, n_in, n = 4, 3, 5, 4
+    keep = torch.ones(t, b, 1, dtype=torch.float64)
+    keep[2, 0] = keep[0, 1] = 0.0  # episodes start there: (h, c) zeroed before the step
+    x, h, c = torch.randn(t, b, n_in), torch.randn(b, n), torch.randn(b, n)
+    weights = torch.randn(4 * n, n_in), torch.randn(4 * n, n), torch.randn(4 * n), torch.randn(4 * n)
+    x, h, c, *weights = (a.double().requires_grad_() for a in (x, h, c, *weights))
+    assert torch.autograd.gradcheck(_Layer.apply, (x, h, c, keep, *weights))
+
+
+def test_outputs_and_gradients_equal_torch_lstm_stepped_with_resets():
+    torch.manual_seed(0)
+    lstm = torch.nn.LSTM(6, 8, num_layers=3)
+    t, b = 7, 4
+    x = torch.randn(t, b, 6, requires_grad=True)
+    state = tuple(torch.randn(3, b, 8, requires_grad=True) for _ in range(2))
+    starts = torch.rand(t, b) < 0.3
+    weights = torch.randn(t, b, 8)
+
+    def gradients(y, final):
+        lstm.zero_grad()
+        x.grad = state[0].grad = state[1].grad = None
+        ((y * weights).sum() + final[0].sum() + 0.5 * final[1].sum()).backward()
+        return [x.grad, state[0].grad, state[1].grad, *(p.grad for p in lstm.parameters())]
+
+    y, final = lstm_with_resets(lstm, x, state, starts)
+    ours = [y.detach(), *(s.detach() for s in final), *gradients(y, final)]
+    h, c = state
+    outs = []
+    for i in range(t):
+        keep = (~starts[i]).float().view(1, b, 1)
+        out, (h, c) = lstm(x[i : i + 1], (h * keep, c * keep))
+        outs.append(out)
+    y = torch.cat(outs)
+    reference = [y.detach(), h.detach(), c.detach(), *gradients(y, (h, c))]
+    assert len(ours) == len(reference) == 3 + 3 + 4 * 3
+    for a, r in zip(ours, reference):
+        assert torch.allclose(a, r, atol=1e-5), (a - r).abs().max()
