@@ -183,7 +183,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     suites = {"world": world, "states": states, "pool": pool, "learning": learning}
     suites |= {"throughput": throughput, "startup": startup}
     suite = suites[args.suite]
-    result = suite.run(quick=args.quick)
+    result = suite.run(quick=args.quick, **({"model": args.model} if args.suite == "throughput" else {}))
     print(suite.table(result))
     if args.json:
         write_json(args.json, result)
@@ -375,6 +375,7 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
         " throughput: the learner and actors as processes",
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
+    p.add_argument("--model", default="ours_grid", help="throughput only: the policy the cluster runs")
     p.add_argument("--json", help="write the results as JSON here")
 
 
