@@ -8,10 +8,15 @@ from pathlib import Path
 
 CLUSTER_MODULES = ("test_services.py", "test_hosts.py", "test_prometheus.py")  # every test in them starts processes
 CLUSTER_FIXTURES = ("tls_dir", "cluster", "hosts")  # what a test elsewhere would need to do the same
+CLUSTER_TESTS = ("test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report",)  # `ctxnav reproduce`
 
 
 def starts_a_cluster(item) -> bool:
-    return Path(item.fspath).name in CLUSTER_MODULES or bool(set(CLUSTER_FIXTURES) & set(item.fixturenames))
+    return (
+        Path(item.fspath).name in CLUSTER_MODULES
+        or bool(set(CLUSTER_FIXTURES) & set(item.fixturenames))
+        or item.name in CLUSTER_TESTS
+    )
 
 
 def test_the_cluster_marker_is_on_exactly_the_cluster_tests(request):

@@ -151,7 +151,8 @@ def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_
     assert "resumed from" in (cell / "logs/learner.log").read_text()
     assert (cell / RESULT_FILE).exists() and (run / "results.md").exists()
     report = subprocess.run(
-        [*command[:3], "reproduce", "--report", "--run-dir", str(run), "--report-out", str(tmp_path / "results.md")],
+        [*command[:3], "reproduce", "--report", "--run-dir", str(run), "--report-out", str(tmp_path / "results.md"),
+         "--notes", str(tmp_path / "no-notes.md")],  # the repository's notes are docs/results.md's
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert report.returncode == 0, report.stderr[-2000:]
