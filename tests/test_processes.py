@@ -34,10 +34,9 @@ def test_a_service_gets_sigterm_when_its_parent_is_killed(tmp_path):
     os.kill(parent.pid, signal.SIGKILL)
     parent.wait()
     deadline = time.monotonic() + 10
-    while not flag.exists():
+    while not (flag.exists() and flag.read_text() == "term"):  # the handler may be mid-write
         assert time.monotonic() < deadline, "the orphaned service never got SIGTERM"
         time.sleep(0.1)
-    assert flag.read_text() == "term"
     deadline = time.monotonic() + 10
     while not exited(child):  # and it exited (reaped, or a zombie awaiting its new parent's wait)
         assert time.monotonic() < deadline, "the service did not exit after SIGTERM"
