@@ -33,13 +33,14 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # the learner's rendezvous endpoint, on
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt(3) parameters
 
 
-def setup_compute(threads: int = 1) -> None:
-    """torch's intra-op threads (small networks: one is fastest, and leaves the other cores to other
-    processes), and glibc's allocator told to keep what is freed. By default it hands blocks of a
-    few MB back to the kernel as they are freed (mmap, heap trimming), so each update faulted its
-    activations and gradients in afresh: 2,700 page faults and a tenth of an update of `ours`
-    (docs/benchmarks.md). The process's memory stays at its peak instead."""
-    torch.set_num_threads(threads)
+def setup_compute() -> None:
+    """One torch thread (small networks: one is fastest, and leaves the other cores to the other
+    processes; two took 13x the CPU time per update on a busy 2-core host), and glibc's allocator
+    told to keep what is freed. By default it hands blocks of a few MB back to the kernel as they
+    are freed (mmap, heap trimming), so each update faulted its activations and gradients in
+    afresh: 1,500-2,700 page faults and a seventh of an update of `ours` (docs/benchmarks.md). The
+    process's memory stays at its peak instead."""
+    torch.set_num_threads(1)
     if sys.platform.startswith("linux"):
         libc = ctypes.CDLL(None)
         libc.mallopt(M_MMAP_THRESHOLD, 32 << 20)  # glibc's largest; larger blocks are still mapped
