@@ -53,7 +53,9 @@ class _Layer(torch.autograd.Function):
         return out, h.clone(), c
 
     @staticmethod
-    def backward(ctx: FunctionCtx, d_out: torch.Tensor, d_h: torch.Tensor, d_c: torch.Tensor):
+    def backward(
+        ctx: FunctionCtx, d_out: torch.Tensor, d_h: torch.Tensor, d_c: torch.Tensor
+    ) -> tuple[torch.Tensor | None, ...]:
         """Back through time; unused outputs come as zeros (autograd materialises them)."""
         x, keep, w_ih, w_hh, gates, h_in, c_in, tanh_c = ctx.saved_tensors
         t_len = len(gates)
