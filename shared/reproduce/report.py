@@ -41,6 +41,7 @@ class Row:
     paper: bool  # the paper has a row of this label
     records: list[dict] = field(default_factory=list)
     folders: list[Path] = field(default_factory=list)
+    figures: dict = field(default_factory=dict, repr=False)  # (split, mode) -> Figures | None, once computed
 
     @property
     def seeds(self) -> list[int]:
@@ -73,6 +74,14 @@ def collect(run_dir: str | Path) -> list[Row]:
 
 
 def figures(row: Row, split: str, mode: str) -> Figures | None:
+    """The row's figures on one split and mode (None: not evaluated there), computed once per row:
+    every table, claim and failure line reads them, and each carries a bootstrap over episodes."""
+    if (split, mode) not in row.figures:
+        row.figures[split, mode] = _figures(row, split, mode)
+    return row.figures[split, mode]
+
+
+def _figures(row: Row, split: str, mode: str) -> Figures | None:
     summaries = [r["results"].get(split, {}).get(mode) for r in row.records]
     summaries = [s for s in summaries if s and s.get("rooms")]
     if not summaries:
