@@ -172,6 +172,11 @@ def cmd_precompute(args: argparse.Namespace) -> int:
     reports = precompute(scenes, config, workers=args.workers)
     fresh = sum(r.rendered for r in reports)
     print(f"{len(reports)} scenes in {config.cache_dir}: {fresh} rendered, {len(reports) - fresh} already cached")
+    if args.features:
+        from ctxnav.models.features import precompute_features
+
+        computed = precompute_features(scenes, config, workers=args.workers)
+        print(f"CNN features of {len(scenes)} scenes: {computed} computed, {len(scenes) - computed} already cached")
     return 0
 
 
@@ -361,6 +366,11 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
     add_path_flags(p, Splits, SPLITS_FLAGS)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes (default: all CPUs)")
     p.add_argument("--rgb", action="store_true", help="also cache RGB frames (large; see docs/benchmarks.md)")
+    p.add_argument(
+        "--features",
+        action="store_true",
+        help="also cache the CNN features (default backbone) that the Baseline, GCN and Ours models read",
+    )
     _add_world_args(p)
 
 

@@ -15,6 +15,7 @@ process dies, see `processes`). The report (`--report`) reads whatever results e
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import sys
@@ -24,10 +25,11 @@ from pathlib import Path
 import torch
 
 from ctxnav.config import merge, to_dict
-from ctxnav.evaluation import BEST_FILE, VALIDATION, BestWeights, EvalConfig, EvaluationSuite, write_reports
+from ctxnav.evaluation import BEST_FILE, SPLITS, VALIDATION, BestWeights, EvalConfig, EvaluationSuite, write_reports
 from ctxnav.experiment import ExperimentConfig, make_model
 from ctxnav.learning.chance import random_policy_expectation
 from ctxnav.learning.checkpoint import Checkpoint, CheckpointDir, read_checkpoint
+from ctxnav.models.features import precompute_features
 from ctxnav.reproduce.plan import Cell, ReproduceConfig, plan_cells
 from ctxnav.reproduce.report import render_report
 from ctxnav.reproduce.results import RESULT_FILE, Played, machine, write_result
@@ -76,6 +78,7 @@ class PlanRunner:
         previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
         torch.set_num_threads(1)  # evaluations: small networks, and a waiting second thread costs 25x on a busy host
         try:
+            self._precompute_features()
             for k, cell in enumerate(self.cells, 1):
                 folder = cell_folder(self.config, cell)
                 if (folder / RESULT_FILE).exists():
@@ -95,6 +98,31 @@ class PlanRunner:
         write_text(out, render_report(self.config.run_dir, out))
         print(f"every cell has its result; report in {out} (docs/results.md: ctxnav reproduce --report)")
         return 0
+
+    def _precompute_features(self) -> None:
+        """The CNN features of every scene the unfinished cells train or evaluate on, computed first and in
+        parallel: otherwise a cell's actors and evaluator would each render and extract them at its start."""
+        by_world: dict[tuple, tuple[ExperimentConfig, set[tuple[str, int]]]] = {}
+        for cell in self.cells:
+            if not cell.experiment.model.spec.features or (cell_folder(self.config, cell) / RESULT_FILE).exists():
+                continue
+            exp = self._evaluated_experiment(cell)
+            scene_sets = {SPLITS[split][0] for split in cell.row.splits}
+            if cell.row.trains:
+                scene_sets |= {"train", "validation"}  # trained on; weights chosen on
+            scenes = [scene for which in sorted(scene_sets) for scene in exp.scene_ids(which)]
+            key = (exp.world, exp.features)
+            by_world.setdefault(key, (exp, set()))[1].update(scenes)
+        for exp, scenes in by_world.values():
+            computed = precompute_features(sorted(scenes), exp.world, exp.features, workers=os.cpu_count() or 1)
+            print(f"reproduce: CNN features of {len(scenes)} scenes ready ({computed} computed now)", file=sys.stderr)
+
+    @staticmethod
+    def _evaluated_experiment(cell: Cell) -> ExperimentConfig:
+        """The cell's experiment at the lattice step it is evaluated at."""
+        if cell.row.eval_grid_step is None:
+            return cell.experiment
+        return merge(cell.experiment, {"world": {"navigation": {"grid_step": cell.row.eval_grid_step}}})
 
     def _frames_left(self, after: int) -> int:
         """Training frames of the cells after the `after`-th that are not trained yet."""
@@ -171,9 +199,7 @@ class PlanRunner:
     def _evaluate(self, k: int, cell: Cell, folder: Path) -> None:
         """The full evaluation of the cell's weights; writes its row result."""
         checkpoint = self._weights(cell)
-        experiment = cell.experiment
-        if cell.row.eval_grid_step is not None:
-            experiment = merge(experiment, {"world": {"navigation": {"grid_step": cell.row.eval_grid_step}}})
+        experiment = self._evaluated_experiment(cell)
         model = make_model(experiment)
         if checkpoint is not None:
             model.load_state_dict(checkpoint.model)

@@ -56,9 +56,10 @@ def test_bad_values_are_named():
     assert out.returncode == 2 and "render.width/height" in out.stderr
 
 
-def test_precompute_fills_the_cache(tmp_path):
+def test_precompute_fills_the_cache_with_boxes_and_features(tmp_path):
     out = ctxnav(
         "precompute",
+        "--features",
         "--rooms",
         "bathroom",
         "--indices",
@@ -73,8 +74,10 @@ def test_precompute_fills_the_cache(tmp_path):
         str(tmp_path),
     )
     assert "1 scenes" in out.stdout and "1 rendered" in out.stdout
-    assert "precompute:" in out.stderr and "ETA" in out.stderr  # progress line
-    assert len(list(tmp_path.glob("bathroom_005-*.npz"))) == 1
+    assert "precompute:" in out.stderr and "features:" in out.stderr and "ETA" in out.stderr  # progress lines
+    assert "CNN features of 1 scenes: 1 computed" in out.stdout
+    assert len(list(tmp_path.glob("bathroom_005-features-*.npz"))) == 1
+    assert len(list(tmp_path.glob("bathroom_005-*.npz"))) == 2
 
 
 def _train(tmp_path, model, frames, *extra):

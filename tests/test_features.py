@@ -14,7 +14,13 @@ import pytest
 import torch
 
 from ctxnav.models.efficientnet_lite import EfficientNetLite0
-from ctxnav.models.features import FeatureConfig, FeatureExtractor, features_path, scene_features
+from ctxnav.models.features import (
+    FeatureConfig,
+    FeatureExtractor,
+    features_path,
+    precompute_features,
+    scene_features,
+)
 from ctxnav.world.render import RenderConfig
 from ctxnav.world.scene import Scene, WorldConfig
 
@@ -249,3 +255,16 @@ def test_corrupt_cache_is_reported_and_rebuilt(memo_scene, small, reference, tmp
     assert sum(network_frames) == memo_scene.num_states and np.array_equal(rebuilt, reference)
     network_frames.clear()
     assert np.array_equal(scene_features(memo_scene, small, tmp_path), reference) and network_frames == []
+
+
+def test_precompute_features_fills_the_cache_in_parallel_with_the_same_features(
+    tmp_path, small_world, small, reference
+):
+    world = WorldConfig(render=small_world.render, cache_dir=str(tmp_path))
+    scenes = [(ROOM, INDEX), ("bathroom", 2), (ROOM, INDEX)]  # a repeat is computed once
+    assert precompute_features(scenes, world, small.config, workers=2, show_progress=False) == 2
+    for room, index in scenes:
+        assert features_path(tmp_path, Scene(room, index, world), small).exists()
+    cached = scene_features(Scene(ROOM, INDEX, world), small, tmp_path)
+    np.testing.assert_allclose(cached, reference, rtol=2e-3, atol=1e-3)  # a worker's one thread, same network
+    assert precompute_features(scenes, world, small.config, workers=2, show_progress=False) == 0

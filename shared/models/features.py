@@ -14,6 +14,7 @@ import contextlib
 import hashlib
 import importlib.resources
 import logging
+import multiprocessing as mp
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,7 @@ from ctxnav.storage import CacheError, key_hash, read_npz, write_npz
 
 if TYPE_CHECKING:
     from ctxnav.progress import Progress
-    from ctxnav.world.scene import Scene
+    from ctxnav.world.scene import Scene, WorldConfig
 
 log = logging.getLogger(__name__)
 
@@ -201,3 +202,61 @@ def scene_features(
     features = _compute(scene, extractor, progress)
     write_npz(path, meta, {"features": features})
     return features
+
+
+# -- many scenes at once ----------------------------------------------------------------------------
+_worker_extractor: FeatureExtractor | None = None
+
+
+def _features_job(job: tuple[str, int, WorldConfig, FeatureConfig]) -> int:
+    """One scene's features into the cache (a worker: one torch thread, its extractor kept)."""
+    from ctxnav.world.scene import Scene
+
+    global _worker_extractor
+    room, index, world, config = job
+    torch.set_num_threads(1)  # one process per core: a second thread each only contends
+    if _worker_extractor is None or _worker_extractor.config != config:
+        _worker_extractor = FeatureExtractor(config)
+    scene = Scene(room, index, world)
+    scene_features(scene, _worker_extractor, world.cache_dir)
+    return scene.num_states
+
+
+def precompute_features(
+    scene_ids: list[tuple[str, int]],
+    world: WorldConfig,
+    config: FeatureConfig = FeatureConfig(),
+    workers: int = 1,
+    show_progress: bool = True,
+) -> int:
+    """Cache the features of every scene in `scene_ids` that lacks them, a scene per worker process.
+
+    Run before training so that the actors and the evaluator, which would otherwise each render and
+    extract the same scenes at their start, find them cached. Returns how many scenes were computed.
+    """
+    from ctxnav.progress import Progress
+    from ctxnav.world.scene import Scene
+
+    if world.cache_dir is None:
+        raise ValueError("precompute_features needs world.cache_dir")
+    meta_extractor = FeatureExtractor(config)
+    todo = []
+    for room, index in dict.fromkeys(scene_ids):
+        scene = Scene(room, index, world)
+        if not features_path(world.cache_dir, scene, meta_extractor).exists():
+            todo.append((scene.num_states, (room, index, world, config)))
+    progress = Progress(sum(n for n, _ in todo), "features", unit="states") if show_progress and todo else None
+    jobs = [job for _, job in sorted(todo, key=lambda t: -t[0])]  # largest first: the last worker finishes soonest
+
+    def done(states: int) -> None:
+        if progress is not None:
+            progress.update(states)
+
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            done(_features_job(job))
+    else:
+        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+            for states in pool.imap_unordered(_features_job, jobs):
+                done(states)
+    return len(jobs)
