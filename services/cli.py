@@ -344,6 +344,48 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return PlanRunner(config, base, "ctxnav " + " ".join(sys.argv[1:])).run()
 
 
+DETECTOR_TRAIN_FLAGS = (
+    Flag("--steps", "steps"),
+    Flag("--batch-size", "batch_size"),
+    Flag("--learning-rate", "learning_rate"),
+    Flag("--seed", "seed"),
+    Flag("--input-scale", "detector.input_scale"),
+    Flag("--widths", "detector.widths", parse=int, nargs="+"),
+    Flag("--head-width", "detector.head_width"),
+    Flag("--output-stride", "detector.output_stride"),
+)
+
+
+def cmd_detector(args: argparse.Namespace) -> int:
+    from ctxnav.perception.dataset import DetectorDataConfig
+    from ctxnav.perception.training import DetectorTrainConfig
+    from ctxnav.services import detector
+    from ctxnav.storage import write_json
+
+    world = _world_config(args)
+    rooms = tuple(args.rooms)
+    if args.action == "train":
+        config = merge(DetectorTrainConfig(), path_overrides(args, DETECTOR_TRAIN_FLAGS))
+        data = DetectorDataConfig(rooms=rooms, frames_per_scene=args.frames_per_scene)
+        seconds = args.minutes * 60 if args.minutes else None
+        return detector.train(config, data, world, args.run_dir, args.workers, seconds)
+    if not args.weights:
+        raise ValueError(f"detector {args.action} needs --weights (a detector.pt that `ctxnav detector train` wrote)")
+    if args.action == "eval":
+        overall, result = detector.evaluate(
+            args.weights, args.split, rooms, world, args.frames_per_scene, args.min_area
+        )
+        print(detector.metrics_table(overall, f"{args.split} scenes"))
+        for room, figures in result["rooms"].items():
+            print(f"  {room}: mAP@0.5 {100 * figures['map50']:.2f}, F1 {figures['f1']:.3f}")
+        if args.json:
+            write_json(args.json, result)
+        return 0
+    for path in detector.show(args.weights, args.split, rooms, world, args.out_dir, args.frames):
+        print(f"wrote {path}")
+    return 0
+
+
 SERVICES = ("learner", "actor", "evaluator", "router", "cluster", "reproduce")
 
 
@@ -458,6 +500,28 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
     _add_world_args(p)
 
 
+def _detector_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.perception.training import DetectorTrainConfig
+
+    p.add_argument("action", choices=["train", "eval", "show"], help="train: train (or resume) a detector in"
+                   " --run-dir; eval: its mAP@0.5 and F1 on a split; show: pictures of its detections")  # fmt: skip
+    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
+    p.add_argument("--weights", help="eval, show: the detector file (<run-dir>/detector.pt)")
+    p.add_argument("--frames-per-scene", type=int, default=256, help="frames sampled per scene (default: 256)")
+    g = p.add_argument_group("train")
+    g.add_argument("--run-dir", default="runs/detector", help="checkpoint and metrics folder (default: runs/detector)")
+    g.add_argument("--minutes", type=float, help="stop after this long (the same command resumes)")
+    g.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes rendering the frames")
+    add_path_flags(g, DetectorTrainConfig, DETECTOR_TRAIN_FLAGS)
+    g = p.add_argument_group("eval and show")
+    g.add_argument("--split", choices=["train", "test", "validation"], default="test", help="default: test (unseen)")
+    g.add_argument("--min-area", type=int, default=0, help="eval: ignore ground-truth boxes smaller than this")
+    g.add_argument("--json", help="eval: write the metrics as JSON here")
+    g.add_argument("--out-dir", default="docs", help="show: where the PNGs go (detector-<room>.png)")
+    g.add_argument("--frames", type=int, default=3, help="show: frames per room type")
+    _add_world_args(p)
+
+
 # name: (help, flags, run). A command's flags are built only when it is the one asked for: the services'
 # flags come from their configs, whose modules import torch and zenoh, which `ctxnav classes` need not wait for.
 COMMANDS = {
@@ -477,6 +541,11 @@ COMMANDS = {
     "router": ("a Zenoh router (zenohd's job) for client-mode services on other networks", _router_args, cmd_router),
     "eval": ("evaluate a checkpoint offline and print the paper's tables", _eval_args, cmd_eval),
     "cluster": ("the main job: learner, actors and evaluator on this machine", _cluster_args, cmd_cluster),
+    "detector": (
+        "the learned object detector (the paper's YOLOv3): train it on train scenes, score it, picture it",
+        _detector_args,
+        cmd_detector,
+    ),
     "reproduce": (
         "the paper's Tables I and II: train and evaluate each row through the cluster (resumable), then"
         " report (--report writes docs/results.md)",

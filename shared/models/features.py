@@ -245,7 +245,11 @@ def precompute_features(
         scene = Scene(room, index, world)
         if not features_path(world.cache_dir, scene, meta_extractor).exists():
             todo.append((scene.num_states, (room, index, world, config)))
-    progress = Progress(sum(n for n, _ in todo), "features", unit="states") if show_progress and todo else None
+    progress = None
+    if show_progress and todo:
+        progress = Progress(sum(n for n, _ in todo), "features", unit="states")
+        print(f"features: {len(todo)} scenes, {progress.total} states, on {workers} processes; the line"
+              " below moves as each scene finishes", file=progress.stream, flush=True)  # fmt: skip
     jobs = [job for _, job in sorted(todo, key=lambda t: -t[0])]  # largest first: the last worker finishes soonest
 
     def done(states: int) -> None:

@@ -1,0 +1,163 @@
+"""`ctxnav detector train|eval|show`: the learned detector's training, its metrics and its pictures.
+
+train: render (or load from the cache) sampled frames of the train scenes, train the CenterNet in the
+run folder (resumable: the same command continues a killed run), then choose the score threshold
+that maximises F1 on the train frames and store it in the weights file, which is what
+`--detector learned:PATH` reads. eval: mAP@0.5 (per class and mean, pycocotools) and F1 at the
+detector's threshold on a split's frames (train, or the unseen test scenes), as a table and JSON.
+show: per room type, frames of a split with the ground truth beside the detections (the paper's Fig. 4).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ctxnav.perception.dataset import DetectorDataConfig, SceneFrames, load_frames, split_scene_ids
+from ctxnav.perception.learned import LearnedDetector
+from ctxnav.perception.metrics import DetectionMetrics, best_f1_threshold, detection_metrics
+from ctxnav.perception.training import CHECKPOINT_FILE, DetectorTrainConfig, DetectorTrainer
+from ctxnav.progress import Progress
+from ctxnav.service import setup_compute
+from ctxnav.storage import write_image, write_json
+from ctxnav.world.boxes import CLASS_ID, PIXELS, X1, X2, Y1, Y2
+from ctxnav.world.classes import CLASS_NAMES
+from ctxnav.world.scene import WorldConfig
+
+CURVE_FLOOR = 0.01  # detections kept for the precision-recall curve (mAP); F1 uses the detector's threshold
+EVAL_SEED = 1  # evaluation frames are sampled with another seed than the training frames
+BATCH = 32
+
+
+def frame_detections(detector: LearnedDetector, frames: list[SceneFrames], label: str) -> list[np.ndarray]:
+    """Every frame's detections down to `CURVE_FLOOR`, in frame order, with a progress line."""
+    total = sum(len(f) for f in frames)
+    progress = Progress(total, label, unit="frames", interval=10.0)
+    out: list[np.ndarray] = []
+    for scene in frames:
+        for a in range(0, len(scene), BATCH):
+            images = np.stack([scene.image(i) for i in range(a, min(a + BATCH, len(scene)))])
+            out.extend(detector.detections(images, CURVE_FLOOR))
+            progress.update(len(images))
+    return out
+
+
+def frame_truth(frames: list[SceneFrames]) -> list[np.ndarray]:
+    return [scene.frame_boxes(i) for scene in frames for i in range(len(scene))]
+
+
+def train(
+    config: DetectorTrainConfig,
+    data: DetectorDataConfig,
+    world: WorldConfig,
+    run_dir: str | Path,
+    workers: int,
+    max_seconds: float | None,
+) -> int:
+    """Train (or resume) to the configured steps; 0 when done, 130 when stopped by `max_seconds`."""
+    setup_compute()
+    detector = replace(config.detector, frame_width=world.render.width, frame_height=world.render.height)
+    config = replace(config, detector=detector)
+    frames = load_frames(data.scene_ids(), world, data.frames_per_scene, data.seed, workers)
+    print(f"detector data: {sum(len(f) for f in frames)} frames of {len(frames)} train scenes, "
+          f"{sum(len(f.boxes) for f in frames)} boxes", file=sys.stderr)  # fmt: skip
+    trainer = DetectorTrainer(config, frames, run_dir)
+    trainer.train(max_seconds)
+    if trainer.step < config.steps:
+        print(f"detector training stopped at step {trainer.step} of {config.steps}: run the same command to resume",
+              file=sys.stderr)  # fmt: skip
+        return 130
+    weights = Path(run_dir) / CHECKPOINT_FILE
+    chosen = LearnedDetector(weights)
+    truth, found = frame_truth(frames), frame_detections(chosen, frames, "scoring train frames")
+    trainer.score_threshold = best_f1_threshold(truth, found)
+    trainer.save()
+    metrics = detection_metrics(truth, found, trainer.score_threshold, class_names=CLASS_NAMES)
+    write_json(Path(run_dir) / "train-metrics.json", metrics.to_dict())
+    print(metrics_table(metrics, "train scenes (the frames trained on)"))
+    print(f"weights and the F1-best threshold {trainer.score_threshold:.3f} in {weights}")
+    return 0
+
+
+def evaluate(
+    weights: str, split: str, rooms: tuple[str, ...], world: WorldConfig, count: int, min_area: int
+) -> tuple[DetectionMetrics, dict]:
+    """Metrics of the detector on `count` sampled frames per scene of `split`: overall (also as the
+    JSON-ready dict) and per room type."""
+    setup_compute()
+    detector = LearnedDetector(weights)
+    frames = load_frames(_scene_ids(split, rooms), world, count, EVAL_SEED)
+    truth, found = frame_truth(frames), frame_detections(detector, frames, f"detecting on {split}")
+    overall = detection_metrics(truth, found, detector.threshold, min_area, CLASS_NAMES)
+    result = {
+        "weights": str(weights),
+        "split": split,
+        "frames": len(truth),
+        "score_threshold": detector.threshold,
+        "overall": overall.to_dict(),
+        "rooms": {},
+    }
+    for room in rooms:
+        keep = [k for k, f in enumerate(_frame_scenes(frames)) if f.startswith(room)]
+        room_truth, room_found = [truth[k] for k in keep], [found[k] for k in keep]
+        result["rooms"][room] = detection_metrics(room_truth, room_found, detector.threshold, min_area).to_dict()
+    return overall, result
+
+
+def _scene_ids(split: str, rooms: tuple[str, ...]) -> list[tuple[str, int]]:
+    """A split's scenes; "train" is the detector's own train scenes (the agents' and ten more)."""
+    return DetectorDataConfig(rooms=rooms).scene_ids() if split == "train" else split_scene_ids(split, rooms)
+
+
+def _frame_scenes(frames: list[SceneFrames]) -> list[str]:
+    return [scene.scene for scene in frames for _ in range(len(scene))]
+
+
+def metrics_table(metrics: DetectionMetrics, title: str) -> str:
+    m = metrics
+    return (
+        f"{title}: {m.images} frames, {m.ground_truth} boxes ({m.ignored} ignored), {m.detections} detections\n"
+        f"  mAP@0.5 {100 * m.map50:.2f}   F1 {m.f1:.3f} (precision {m.precision:.3f}, recall {m.recall:.3f})"
+        f" at score >= {m.score_threshold:.3f}"
+    )
+
+
+def _draw(image: np.ndarray, boxes: np.ndarray, colour: tuple[int, int, int], scores: np.ndarray | None) -> np.ndarray:
+    out = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    for k, b in enumerate(boxes):
+        x1, y1, x2, y2 = (int(round(float(v))) for v in (b[X1], b[Y1], b[X2], b[Y2]))
+        cv2.rectangle(out, (x1, y1), (x2 - 1, y2 - 1), colour, 1)
+        text = CLASS_NAMES[int(b[CLASS_ID])] + (f" {scores[k]:.2f}" if scores is not None else "")
+        cv2.putText(out, text, (x1 + 1, max(9, y1 + 9)), cv2.FONT_HERSHEY_PLAIN, 0.7, colour, 1, cv2.LINE_AA)
+    return out
+
+
+def show(
+    weights: str, split: str, rooms: tuple[str, ...], world: WorldConfig, out_dir: str, per_room: int
+) -> list[Path]:
+    """One PNG per room type: `per_room` frames of the split's first scene, ground truth (left, green)
+    beside the detections (right, red, with scores)."""
+    setup_compute()
+    detector = LearnedDetector(weights)
+    min_pixels = DetectorTrainConfig().min_pixels  # the ground truth it was trained to find
+    written = []
+    for room in rooms:
+        first = _scene_ids(split, (room,))[0]
+        frames = load_frames([first], world, per_room, EVAL_SEED)[0]
+        rows = []
+        for i in range(len(frames)):
+            image, truth = frames.image(i), frames.frame_boxes(i)
+            truth = truth[truth[:, PIXELS] >= min_pixels]
+            found = detector.detections(image[None])[0]
+            boxes = np.zeros((len(found), 7))
+            boxes[:, [CLASS_ID, X1, Y1, X2, Y2]] = found[:, :5]
+            rows.append(
+                np.hstack([_draw(image, truth, (60, 200, 60), None), _draw(image, boxes, (40, 40, 230), found[:, 5])])
+            )
+        path = write_image(Path(out_dir) / f"detector-{room}.png", np.vstack(rows))
+        written.append(path)
+    return written

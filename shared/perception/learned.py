@@ -1,0 +1,136 @@
+"""The learned detector in the loop: a trained CenterNet behind the `Detector` protocol.
+
+A frozen detector's output for a state never changes, so (like the CNN features) each scene's
+detections are computed once for every state and cached on disk, keyed by the scene's render
+settings, the weights file's digest and the score threshold; a different weights file can never
+reuse them. The rows have `BOX_COLUMNS`' layout, so the context grid is built from them exactly as
+from ground truth: `instance` is -1 (a detector knows no instances) and `pixels` is the box's area.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ctxnav.perception.centernet import CenterNet, DetectorConfig, decode, preprocess
+from ctxnav.perception.training import check_checkpoint
+from ctxnav.progress import Progress
+from ctxnav.storage import CacheError, key_hash, read_npz, write_npz
+from ctxnav.world.boxes import BOX_COLUMNS, CLASS_ID, INSTANCE, PIXELS, X1, X2, Y1, Y2
+from ctxnav.world.classes import CLASS_NAMES
+from ctxnav.world.scene import Scene
+
+log = logging.getLogger(__name__)
+
+DEFAULT_THRESHOLD = 0.3  # score threshold when the weights file does not carry one chosen by F1
+BATCH = 32  # frames per forward pass when a scene's detections are computed
+
+
+def detections_to_boxes(detections: np.ndarray) -> np.ndarray:
+    """(N, 6) detections (class, x1, y1, x2, y2, score) -> (N, 7) int32 box rows, best score first."""
+    out = np.zeros((len(detections), len(BOX_COLUMNS)), np.int32)
+    order = np.argsort(-detections[:, 5], kind="stable")
+    d = detections[order]
+    out[:, INSTANCE] = -1
+    out[:, CLASS_ID] = d[:, 0]
+    out[:, X1], out[:, Y1] = np.floor(d[:, 1]), np.floor(d[:, 2])
+    out[:, X2], out[:, Y2] = np.maximum(np.ceil(d[:, 3]), out[:, X1] + 1), np.maximum(np.ceil(d[:, 4]), out[:, Y1] + 1)
+    out[:, PIXELS] = (out[:, X2] - out[:, X1]) * (out[:, Y2] - out[:, Y1])
+    return out
+
+
+def load_detector(path: str | Path) -> tuple[CenterNet, dict]:
+    """The trained network of a detector file (inference-ready) and the file's state; ValueError
+    (naming what differs) for a file of another format, other classes, or corrupt."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated or foreign file: say so, never guess
+        raise ValueError(f"{path} cannot be read as a detector file: {type(e).__name__}: {e}") from e
+    config = check_checkpoint(state, path)
+    classes = tuple(state.get("classes", ()))
+    if classes != CLASS_NAMES:
+        mismatch = [i for i, (a, b) in enumerate(zip(classes, CLASS_NAMES)) if a != b]
+        i = mismatch[0] if mismatch else None
+        where = f": class {i} is {classes[i]!r}, not {CLASS_NAMES[i]!r}" if i is not None else ""
+        raise ValueError(f"{path} was trained on {len(classes)} classes, not this world's {len(CLASS_NAMES)}{where}")
+    model = CenterNet(config)
+    try:
+        model.load_state_dict(state["model"], strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: the weights do not fit the detector it describes: {e}") from e
+    return model.fold_batchnorm().to(memory_format=torch.channels_last), state
+
+
+class LearnedDetector:
+    """Detections of a trained CenterNet, computed once per scene state and cached."""
+
+    def __init__(self, path: str | Path, threshold: float | None = None, cache_dir: str | Path | None = None) -> None:
+        self.path = Path(path)
+        self.model, state = load_detector(self.path)
+        self.config: DetectorConfig = self.model.config
+        chosen = state.get("score_threshold")  # None until training has finished and chosen it
+        fallback = chosen if chosen is not None else DEFAULT_THRESHOLD
+        self.threshold = float(threshold if threshold is not None else fallback)
+        self.digest = hashlib.sha256(self.path.read_bytes()).hexdigest()[:16]
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self._scenes: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # scene name -> (boxes, offsets)
+
+    def key(self) -> dict:
+        """What decides a scene's detections besides the scene: the weights and the threshold."""
+        return {"detector": self.digest, "threshold": self.threshold}
+
+    def detect(self, scene: Scene, state: int) -> np.ndarray:
+        boxes, offsets = self._scene_detections(scene)
+        return boxes[offsets[state] : offsets[state + 1]]
+
+    def detections(self, rgb: np.ndarray, threshold: float | None = None) -> list[np.ndarray]:
+        """(N, H, W, 3) uint8 frames -> each frame's (K, 6) detections (`DETECTION_COLUMNS`) scoring at
+        least `threshold` (default: the detector's own), best first."""
+        h, w = rgb.shape[1:3]
+        if (w, h) != (self.config.frame_width, self.config.frame_height):
+            raise ValueError(
+                f"{self.path} labels {self.config.frame_width}x{self.config.frame_height} frames, not {w}x{h}:"
+                " render at its size or train a detector for this one"
+            )
+        with torch.inference_mode():
+            outputs = self.model(preprocess(rgb, self.config))
+        return decode(outputs, self.config, self.threshold if threshold is None else threshold)
+
+    def frames(self, rgb: np.ndarray) -> list[np.ndarray]:
+        """(N, H, W, 3) uint8 frames -> each frame's box rows, as `detect` gives them."""
+        return [detections_to_boxes(d) for d in self.detections(rgb)]
+
+    def _scene_detections(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+        if scene.name in self._scenes:
+            return self._scenes[scene.name]
+        meta = {"scene": scene.cache_meta(), **self.key()}
+        path = None if self.cache_dir is None else self.cache_dir / f"{scene.name}-detections-{key_hash(meta)[:16]}.npz"
+        if path is not None and path.exists():
+            try:
+                found = read_npz(path, meta, ("boxes", "offsets"))
+                self._scenes[scene.name] = found["boxes"], found["offsets"]
+                return self._scenes[scene.name]
+            except CacheError as e:
+                log.warning("ignoring detection cache: %s; it will be rebuilt", e)
+                path.unlink(missing_ok=True)
+        per_state: list[np.ndarray] = []
+        progress = Progress(scene.num_states, f"detections {scene.name}", unit="states")
+        for a in range(0, scene.num_states, BATCH):
+            states = range(a, min(a + BATCH, scene.num_states))
+            per_state.extend(self.frames(np.stack([scene.rgb(s) for s in states])))
+            progress.update(len(states))
+        boxes = np.concatenate(per_state) if per_state else np.zeros((0, len(BOX_COLUMNS)), np.int32)
+        offsets = np.cumsum([0, *map(len, per_state)]).astype(np.int64)
+        if path is not None:
+            write_npz(path, meta, {"boxes": boxes, "offsets": offsets})
+        self._scenes[scene.name] = boxes, offsets
+        return boxes, offsets
+
+    def drop_scene(self, scene: Scene) -> None:
+        """Forget a scene's detections (a rotating pool evicted it); the disk cache keeps them."""
+        self._scenes.pop(scene.name, None)

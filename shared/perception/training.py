@@ -1,0 +1,237 @@
+"""Training the CenterNet detector on frames of train scenes: augmentation, the loop, checkpoints.
+
+The loop is CleanRL-plain: draw a batch of frames from the train scenes' `SceneFrames`, augment each
+(the world draws colours and sizes anew per scene, so the detector sees brightness, saturation, a
+little hue, scale and mirror changes), build CenterNet targets, take an AdamW step. A progress line
+shows the loss, frames/s and ETA; a checkpoint (weights, optimiser, step, RNG) is written atomically
+every `checkpoint_seconds` and at the end, and a run started again in the same folder resumes from it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ctxnav.perception.centernet import CenterNet, DetectorConfig, detection_loss, make_targets, preprocess
+from ctxnav.perception.dataset import SceneFrames
+from ctxnav.progress import Progress
+from ctxnav.storage import atomic_write
+from ctxnav.world.boxes import PIXELS, X1, X2, Y1, Y2
+from ctxnav.world.classes import CLASS_NAMES
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FILE = "detector.pt"
+FORMAT = "ctxnav-detector"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Per-frame random changes; the defaults keep every class recognisable by its colour family."""
+
+    brightness: float = 0.25  # HSV value times U(1 - b, 1 + b)
+    saturation: float = 0.3  # HSV saturation times U(1 - s, 1 + s)
+    hue: float = 4.0  # hue shifted by U(-h, h) OpenCV units (of 180): small, as palettes tell classes apart
+    scale: tuple[float, float] = (0.8, 1.25)  # zoom about a random point, then cropped or padded back
+    flip: float = 0.5  # probability of a left-right mirror
+    min_visible: float = 0.5  # a box cropped to less than this share of its area is dropped
+
+
+@dataclass(frozen=True)
+class DetectorTrainConfig:
+    """How the detector is trained (defaults: measured on these CPUs, docs/detector.md)."""
+
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    steps: int = 20_000  # AdamW steps
+    batch_size: int = 16  # frames per step
+    learning_rate: float = 2e-3  # peak, after a linear warm-up, then a cosine decay to 0
+    warmup_steps: int = 300
+    weight_decay: float = 1e-4
+    min_pixels: int = 16  # ground-truth boxes with fewer visible pixels are not targets (a few pixels of
+    # an object behind another cannot be recognised, and the paper's grid cell is 25x19 pixels)
+    checkpoint_seconds: float = 60.0  # a killed run loses at most this much training
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"detector_train.{name} must be >= 1, got {getattr(self, name)}")
+        if self.learning_rate <= 0 or self.warmup_steps < 0 or self.weight_decay < 0:
+            raise ValueError("detector_train.learning_rate must be > 0, warmup_steps and weight_decay >= 0")
+
+
+def augment(
+    frame: np.ndarray, boxes: np.ndarray, config: AugmentConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """A randomly changed copy of one (H, W, 3) RGB frame and its boxes (`BOX_COLUMNS` rows)."""
+    h, w = frame.shape[:2]
+    out = frame
+    if config.hue > 0:
+        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+        shift = rng.uniform(-config.hue, config.hue)
+        hsv[..., 0] = np.round(hsv[..., 0].astype(np.float32) + shift).astype(np.int16) % 180
+        out = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    rgb = out.astype(np.float32)
+    grey = rgb @ np.array([0.299, 0.587, 0.114], np.float32)
+    rgb = grey[..., None] + (rgb - grey[..., None]) * rng.uniform(1 - config.saturation, 1 + config.saturation)
+    rgb *= rng.uniform(1 - config.brightness, 1 + config.brightness)
+    out = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+    s = rng.uniform(*config.scale)
+    cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+    matrix = np.array([[s, 0, cx * (1 - s)], [0, s, cy * (1 - s)]], np.float32)
+    out = cv2.warpAffine(out, matrix, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    b = boxes.copy()
+    if len(b):
+        xs = b[:, [X1, X2]] * s + cx * (1 - s)
+        ys = b[:, [Y1, Y2]] * s + cy * (1 - s)
+        area = (xs[:, 1] - xs[:, 0]) * (ys[:, 1] - ys[:, 0])
+        xs, ys = np.clip(xs, 0, w), np.clip(ys, 0, h)
+        visible = (xs[:, 1] - xs[:, 0]) * (ys[:, 1] - ys[:, 0])
+        b[:, [X1, X2]], b[:, [Y1, Y2]] = np.round(xs), np.round(ys)
+        b[:, PIXELS] = np.round(b[:, PIXELS] * s * s)
+        b = b[(visible >= config.min_visible * area) & (b[:, X2] > b[:, X1]) & (b[:, Y2] > b[:, Y1])]
+    if rng.random() < config.flip:
+        out = out[:, ::-1]
+        b[:, [X1, X2]] = w - b[:, [X2, X1]]
+    return np.ascontiguousarray(out), b
+
+
+def _learning_rate(config: DetectorTrainConfig, step: int) -> float:
+    if step < config.warmup_steps:
+        return config.learning_rate * (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
+    return config.learning_rate * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+class DetectorTrainer:
+    """Trains one CenterNet in `run_dir`, resuming from its checkpoint there."""
+
+    def __init__(self, config: DetectorTrainConfig, frames: list[SceneFrames], run_dir: str | Path) -> None:
+        if not frames or not any(len(f) for f in frames):
+            raise ValueError("detector training needs frames of at least one scene")
+        self.config = config
+        self.frames = frames
+        self.path = Path(run_dir) / CHECKPOINT_FILE
+        torch.manual_seed(config.seed)
+        self.model = CenterNet(config.detector).to(memory_format=torch.channels_last)
+        self.optimizer = torch.optim.AdamW(
+            self.model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
+        )
+        self.rng = np.random.default_rng(config.seed)
+        self.step = 0
+        self.score_threshold: float | None = None  # chosen after training (best F1 on the train frames)
+        self.losses: list[dict] = []  # (step, loss parts) at each progress line: the learning curve
+        if self.path.exists():
+            self._resume()
+
+    def batch(self) -> tuple[torch.Tensor, list[np.ndarray]]:
+        """`batch_size` augmented frames drawn uniformly over all frames, and their target boxes."""
+        sizes = np.array([len(f) for f in self.frames])
+        picks = self.rng.choice(sizes.sum(), self.config.batch_size)
+        ends = np.cumsum(sizes)
+        images, boxes = [], []
+        for k in picks:
+            scene = int(np.searchsorted(ends, k, side="right"))
+            i = int(k - (ends[scene] - sizes[scene]))
+            b = self.frames[scene].frame_boxes(i)
+            image, b = augment(self.frames[scene].image(i), b, self.config.augment, self.rng)
+            images.append(image)
+            boxes.append(b[b[:, PIXELS] >= self.config.min_pixels])
+        return preprocess(np.stack(images), self.config.detector), boxes
+
+    def train_step(self) -> dict[str, float]:
+        cfg = self.config
+        x, boxes = self.batch()
+        targets = make_targets(boxes, cfg.detector, (cfg.detector.frame_width, cfg.detector.frame_height))
+        self.model.train()
+        losses = detection_loss(self.model(x), targets)
+        lr = _learning_rate(cfg, self.step)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        self.optimizer.zero_grad(set_to_none=True)
+        losses.total.backward()
+        self.optimizer.step()
+        self.step += 1
+        return {"loss": losses.total.item(), "heat": losses.heat, "size": losses.size, "offset": losses.offset}
+
+    def train(self, max_seconds: float | None = None, progress_seconds: float = 10.0) -> CenterNet:
+        """Train to `config.steps` (or for `max_seconds`), checkpointing as configured; the model."""
+        cfg = self.config
+        start = last_save = report_at = time.monotonic()
+        progress = Progress(cfg.steps - self.step, "detector training", unit="steps", interval=progress_seconds)
+        recent: list[dict[str, float]] = []
+        while self.step < cfg.steps:
+            recent.append(self.train_step())
+            now = time.monotonic()
+            if now - report_at >= progress_seconds or self.step == cfg.steps:
+                mean = {k: float(np.mean([r[k] for r in recent])) for k in recent[0]}
+                self.losses.append({"step": self.step, **mean})
+                rate = len(recent) * cfg.batch_size / max(now - report_at, 1e-9)
+                progress.label = (
+                    f"detector training (loss {mean['loss']:.3f}, heat {mean['heat']:.3f}, {rate:.1f} frames/s)"
+                )
+                recent, report_at = [], now
+            progress.update()
+            if now - last_save >= cfg.checkpoint_seconds:
+                self.save()
+                last_save = now
+            if max_seconds is not None and now - start >= max_seconds:
+                break
+        self.save()
+        return self.model
+
+    def save(self) -> Path:
+        state = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "detector": asdict(self.config.detector),
+            "classes": list(CLASS_NAMES),  # what each heat map means: a file for another class table is refused
+            "train": {"steps": self.config.steps, "seed": self.config.seed},
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "step": self.step,
+            "score_threshold": self.score_threshold,
+            "rng": json.dumps(self.rng.bit_generator.state),  # plain text: no pickled objects in the file
+            "torch_rng": torch.get_rng_state(),
+            "losses": self.losses,
+        }
+        return atomic_write(self.path, lambda f: torch.save(state, f))
+
+    def _resume(self) -> None:
+        state = torch.load(self.path, map_location="cpu", weights_only=True)
+        check_checkpoint(state, self.path, self.config.detector)
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.step = int(state["step"])
+        self.score_threshold = state.get("score_threshold")
+        self.losses = list(state["losses"])
+        self.rng.bit_generator.state = json.loads(state["rng"])
+        torch.set_rng_state(state["torch_rng"])
+        log.info("resumed detector training from %s at step %d", self.path, self.step)
+
+
+def check_checkpoint(state: object, path: Path, expected: DetectorConfig | None = None) -> DetectorConfig:
+    """The detector config a loaded file holds; ValueError naming what is wrong with it."""
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a ctxnav detector file")
+    if state.get("format_version") != FORMAT_VERSION:
+        raise ValueError(
+            f"{path} has detector format {state.get('format_version')}, this ctxnav reads {FORMAT_VERSION}"
+        )
+    saved = dict(state["detector"])
+    saved["widths"] = tuple(saved["widths"])
+    config = DetectorConfig(**saved)
+    if expected is not None and config != expected:
+        differs = [k for k in asdict(config) if getattr(config, k) != getattr(expected, k)]
+        raise ValueError(f"{path} holds a detector with other settings: {', '.join(differs)} differ")
+    return config

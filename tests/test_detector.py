@@ -1,0 +1,205 @@
+"""The learned detector: its data (train scenes only, exact boxes), targets, training, resume, loading
+and the per-scene detection cache. Frames are 160x120 and the networks tiny, so this file is quick."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from ctxnav.context.grid import build_grid
+from ctxnav.perception.centernet import CenterNet, DetectorConfig, detection_loss, make_targets, preprocess
+from ctxnav.perception.dataset import DetectorDataConfig, render_frames, scene_frames, split_scene_ids
+from ctxnav.perception.learned import LearnedDetector, detections_to_boxes, load_detector
+from ctxnav.perception.training import CHECKPOINT_FILE, AugmentConfig, DetectorTrainConfig, DetectorTrainer, augment
+from ctxnav.world.boxes import CLASS_ID, PIXELS, X1, X2, Y1, Y2, boxes_from_segmentation
+from ctxnav.world.scene import Scene
+
+TINY = DetectorConfig(frame_width=160, frame_height=120, widths=(8, 16, 24, 32), head_width=16, output_stride=4)
+NO_AUGMENT = AugmentConfig(brightness=0, saturation=0, hue=0, scale=(1.0, 1.0), flip=0)
+
+
+@pytest.fixture(scope="module")
+def frames(small_world):
+    return render_frames(Scene("bathroom", 2, small_world), 12, seed=0)
+
+
+def tiny_training(**changes) -> DetectorTrainConfig:
+    return DetectorTrainConfig(**{"detector": TINY, "batch_size": 4, "warmup_steps": 2, "steps": 40, **changes})
+
+
+def test_the_data_set_holds_no_validation_or_test_scene():
+    assert all(i < 20 for _, i in DetectorDataConfig().scene_ids())
+    for bad in ((15, 21), (20, 25), (25, 26)):
+        with pytest.raises(ValueError, match="detector_data.scenes"):
+            DetectorDataConfig(scenes=bad)
+    assert {i for _, i in split_scene_ids("test")} == set(range(25, 30))
+
+
+def test_frames_are_lossless_renders_with_their_exact_boxes(frames, small_world, tmp_path):
+    scene = Scene("bathroom", 2, small_world)
+    assert len(frames) == 12 and len(set(frames.states.tolist())) == 12
+    for i in (0, 7):
+        view = scene.view(int(frames.states[i]))
+        assert np.array_equal(frames.image(i), view.rgb)
+        assert np.array_equal(frames.frame_boxes(i), boxes_from_segmentation(view.instance, scene.class_of_instance))
+    cached_world = replace(small_world, cache_dir=str(tmp_path))
+    first = scene_frames(Scene("bathroom", 2, cached_world), 12)
+    again = scene_frames(Scene("bathroom", 2, cached_world), 12)
+    assert np.array_equal(first.png, frames.png) and np.array_equal(again.boxes, frames.boxes)
+    assert len(list(tmp_path.glob("bathroom_002-frames-*.npz"))) == 1
+
+
+def test_augmentation_moves_boxes_with_the_image(frames):
+    image, boxes = frames.image(0), frames.frame_boxes(0)
+    same, same_boxes = augment(image, boxes, NO_AUGMENT, np.random.default_rng(0))
+    assert np.array_equal(same, image) and np.array_equal(same_boxes, boxes)
+    mirrored, flipped = augment(image, boxes, replace(NO_AUGMENT, flip=1.0), np.random.default_rng(0))
+    assert np.array_equal(mirrored, image[:, ::-1])
+    assert np.array_equal(flipped[:, X1], 160 - boxes[:, X2]) and np.array_equal(flipped[:, X2], 160 - boxes[:, X1])
+    zoomed, zoomed_boxes = augment(image, boxes, replace(NO_AUGMENT, scale=(1.2, 1.2)), np.random.default_rng(1))
+    assert zoomed.shape == image.shape and len(zoomed_boxes) <= len(boxes)
+    assert (
+        (zoomed_boxes[:, X1] >= 0).all() and (zoomed_boxes[:, X2] <= 160).all() and (zoomed_boxes[:, Y2] <= 120).all()
+    )
+
+
+def test_targets_peak_at_each_box_centre_in_its_class_map():
+    box = np.array([[0, 5, 40, 20, 80, 60, 1000]], np.int32)  # class 5, centre (60, 40) of a 160x120 frame
+    targets = make_targets([box], TINY, (160, 120))
+    in_w, in_h = TINY.input_size
+    cell_x, cell_y = int(60 * (in_w // 4) / 160), int(40 * (in_h // 4) / 120)
+    assert targets.heat[0, 5, cell_y, cell_x] == 1.0 and targets.heat[0, 5].sum() > 1  # a Gaussian around it
+    assert targets.heat[0, :5].sum() == 0 and targets.mask.tolist() == [[1.0]]
+    assert targets.index[0, 0] == cell_y * (in_w // 4) + cell_x
+
+
+def test_a_tiny_detector_trained_on_one_scene_lowers_its_loss(frames, tmp_path):
+    trainer = DetectorTrainer(tiny_training(augment=NO_AUGMENT, learning_rate=3e-3), [frames], tmp_path)
+    images = preprocess(np.stack([frames.image(i) for i in range(len(frames))]), TINY)
+    boxes = [b[b[:, PIXELS] >= 16] for b in (frames.frame_boxes(i) for i in range(len(frames)))]
+    targets = make_targets(boxes, TINY, (160, 120))
+
+    def loss() -> float:
+        trainer.model.eval()
+        with torch.no_grad():
+            return detection_loss(trainer.model(images), targets).total.item()
+
+    before = loss()
+    trainer.train(progress_seconds=60)
+    assert trainer.step == 40 and loss() < 0.7 * before
+    assert (tmp_path / CHECKPOINT_FILE).exists() and len(trainer.losses) >= 1
+
+
+def test_training_resumes_where_it_stopped_to_the_same_weights(frames, tmp_path):
+    straight = DetectorTrainer(tiny_training(steps=6), [frames], tmp_path / "straight")
+    straight.train()
+    first = DetectorTrainer(tiny_training(steps=3), [frames], tmp_path / "resumed")
+    first.train()
+    resumed = DetectorTrainer(tiny_training(steps=6), [frames], tmp_path / "resumed")
+    assert resumed.step == 3
+    resumed.train()
+    for a, b in zip(straight.model.state_dict().values(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_detections_cache_and_reload_to_the_same_grid(frames, small_world, tmp_path):
+    trainer = DetectorTrainer(tiny_training(steps=2), [frames], tmp_path / "run")
+    trainer.train()
+    weights = tmp_path / "run" / CHECKPOINT_FILE
+    scene = Scene("bathroom", 4, small_world)
+    detector = LearnedDetector(weights, threshold=0.05, cache_dir=tmp_path / "cache")
+    first = [detector.detect(scene, s) for s in range(scene.num_states)]
+    assert (tmp_path / "cache").is_dir() and len(list((tmp_path / "cache").glob("bathroom_004-detections-*"))) == 1
+    again = LearnedDetector(weights, threshold=0.05, cache_dir=tmp_path / "cache")
+    again.model = None  # the cache must answer: no network to run
+    similarity = np.linspace(0, 1, 108).astype(np.float32)
+    for s in (0, scene.num_states // 2):
+        assert np.array_equal(again.detect(scene, s), first[s])
+        np.testing.assert_array_equal(
+            build_grid(first[s], similarity, 160, 120), build_grid(again.detect(scene, s), similarity, 160, 120)
+        )
+    direct = detector.frames(np.stack([scene.rgb(0)]))[0]
+    assert np.array_equal(direct, first[0])
+    other = LearnedDetector(weights, threshold=0.5, cache_dir=tmp_path / "cache")
+    other.detect(scene, 0)
+    assert len(list((tmp_path / "cache").glob("bathroom_004-detections-*"))) == 2  # the threshold is in the key
+
+
+def test_detections_become_box_rows_the_grid_reads():
+    rows = detections_to_boxes(np.array([[3, 10.2, 5.0, 30.7, 25.5, 0.4], [7, 0, 0, 0.2, 0.2, 0.9]], np.float32))
+    assert rows[:, CLASS_ID].tolist() == [7, 3]  # best score first
+    assert rows[1, [X1, Y1, X2, Y2]].tolist() == [10, 5, 31, 26] and rows[0, [X2, Y2]].tolist() == [1, 1]
+    assert rows[1, PIXELS] == 21 * 21 and (rows[:, 0] == -1).all()
+
+
+def test_a_wrong_weights_file_is_refused(frames, small_world, tmp_path):
+    trainer = DetectorTrainer(tiny_training(steps=1), [frames], tmp_path)
+    trainer.train()
+    path = tmp_path / CHECKPOINT_FILE
+    state = torch.load(path, weights_only=True)
+    state["classes"] = state["classes"][:-1]
+    torch.save(state, tmp_path / "fewer.pt")
+    with pytest.raises(ValueError, match="classes"):
+        load_detector(tmp_path / "fewer.pt")
+    (tmp_path / "corrupt.pt").write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ValueError, match="cannot be read"):
+        load_detector(tmp_path / "corrupt.pt")
+    torch.save({"model": state["model"]}, tmp_path / "bare.pt")
+    with pytest.raises(ValueError, match="not a ctxnav detector"):
+        load_detector(tmp_path / "bare.pt")
+    state = torch.load(path, weights_only=True)
+    state["detector"]["head_width"] = 8
+    torch.save(state, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="do not fit"):
+        load_detector(tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="160x120 frames, not 400x300"):
+        LearnedDetector(path).frames(np.zeros((1, 300, 400, 3), np.uint8))
+    with pytest.raises(ValueError, match="head_width"):
+        DetectorTrainer(tiny_training(detector=replace(TINY, head_width=8)), [frames], tmp_path)
+
+
+def test_the_default_detector_fits_the_paper_frames():
+    config = DetectorConfig()
+    assert config.input_size == (384, 288)
+    heat, size, offset = CenterNet(config)(preprocess(np.zeros((1, 300, 400, 3), np.uint8), config))
+    assert heat.shape == (1, 108, 36, 48) and size.shape == offset.shape == (1, 2, 36, 48)
+    with pytest.raises(ValueError, match="detector.output_stride"):
+        DetectorConfig(output_stride=3)
+
+
+def test_the_detector_commands_train_resume_score_and_draw(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    import cv2
+
+    def ctxnav(*args):
+        command = [sys.executable, "-m", "ctxnav.services.cli", "detector", *args, "--rooms", "bathroom"]
+        small = ["--width", "160", "--height", "120", "--cache-dir", str(tmp_path / "cache"), "--frames-per-scene", "3"]
+        return subprocess.run([*command, *small], capture_output=True, text=True, timeout=300)
+
+    tiny = ["--widths", "8", "16", "24", "32", "--head-width", "16", "--output-stride", "4", "--batch-size", "2"]
+    run = ["--run-dir", str(tmp_path / "run"), "--workers", "2", *tiny]
+    stopped = ctxnav("train", *run, "--steps", "400", "--minutes", "0.0001")
+    assert stopped.returncode == 130 and "run the same command to resume" in stopped.stderr
+    assert "detector frames: 20/20 scenes" in stopped.stderr  # the train pool, 0-19: no held-out scene
+    done = ctxnav("train", *run, "--steps", "4")
+    assert done.returncode == 0, done.stderr
+    assert "mAP@0.5" in done.stdout and "F1-best threshold" in done.stdout
+    weights = tmp_path / "run" / CHECKPOINT_FILE
+    state = torch.load(weights, weights_only=True)
+    assert state["step"] == 4 and state["score_threshold"] is not None
+    scored = ctxnav("eval", "--weights", str(weights), "--json", str(tmp_path / "test.json"))
+    assert scored.returncode == 0, scored.stderr
+    result = json.loads((tmp_path / "test.json").read_text())
+    assert result["split"] == "test" and result["frames"] == 15 and 0 <= result["overall"]["map50"] <= 1
+    assert set(result["rooms"]) == {"bathroom"} and "bathroom: mAP@0.5" in scored.stdout
+    drawn = ctxnav("show", "--weights", str(weights), "--frames", "2", "--out-dir", str(tmp_path))
+    assert drawn.returncode == 0, drawn.stderr
+    assert cv2.imread(str(tmp_path / "detector-bathroom.png")).shape == (240, 320, 3)
+    refused = ctxnav("eval", "--weights", str(tmp_path / "test.json"))
+    assert refused.returncode == 2 and "cannot be read as a detector file" in refused.stderr
