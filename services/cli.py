@@ -94,6 +94,12 @@ EXPERIMENT_FLAGS = (
     Flag("--entropy", "learner.entropy_coef"),
     Flag("--reward-clip", "learner.reward_clip"),
     Flag("--seed", "seed"),
+    Flag(
+        "--detector",
+        "detector",
+        help="whose boxes make the grid: gt (ground truth: the paper's Ours (GT)) or learned:PATH"
+        " (a `ctxnav detector train` file: the paper's Ours)",
+    ),
     *(flag.under("world") for flag in WORLD_FLAGS),
 )
 
@@ -284,6 +290,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         experiment = with_local_cache(experiment, args.cache_dir)
     if args.box_pass is not None:
         experiment = merge(experiment, {"world": {"render": {"box_pass": args.box_pass}}})
+    if args.detector is not None:
+        experiment = merge(experiment, {"detector": args.detector})
     model = make_model(experiment)
     model.load_state_dict(checkpoint.model)
     # Small networks, batches of 16: one thread is fastest, and on a busy machine a second one that
@@ -477,6 +485,11 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache-dir", help="scene cache folder (default: this host's; 'none' disables it)")
     p.add_argument(
         "--box-pass", choices=BOX_PASSES, help="observe with this box pass instead of the run's (e.g. the reference)"
+    )
+    p.add_argument(
+        "--detector",
+        help="evaluate with these boxes instead of the run's: gt, or learned:PATH (a policy trained on ground"
+        " truth, tested against a real detector)",
     )
 
 

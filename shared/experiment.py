@@ -24,6 +24,8 @@ from ctxnav.learning.vec_env import VecSearch
 from ctxnav.models.features import BACKBONES, FeatureConfig, FeatureExtractor, scene_features
 from ctxnav.models.gcn import GraphInputs
 from ctxnav.models.policies import ModelConfig, build_model
+from ctxnav.perception.detector import Detector, GroundTruthDetector
+from ctxnav.perception.learned import LearnedDetector
 from ctxnav.progress import Progress
 from ctxnav.world.cache import resolve_cache_dir
 from ctxnav.world.classes import ROOM_TYPES, check_room_type, get_class
@@ -31,6 +33,8 @@ from ctxnav.world.pool import PoolConfig, ScenePool
 from ctxnav.world.rooms import Splits
 from ctxnav.world.scene import Scene, WorldConfig
 from ctxnav.world.task import EpisodeSampler, TaskConfig
+
+LEARNED = "learned:"  # the prefix of a learned detector's `ExperimentConfig.detector`
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,10 @@ class ExperimentConfig:
     features: FeatureConfig = field(default_factory=FeatureConfig)
     num_envs: int = 16  # episode slots stepped together per actor (batched inference)
     seed: int = 0  # seeds the model's initial weights, the episodes and the action sampling
+    # Whose boxes the grid and class scores are built from: "gt", the renderer's (the paper's Ours (GT)),
+    # or "learned:PATH", a `ctxnav detector train` file (the paper's Ours). Success is judged on ground
+    # truth either way.
+    detector: str = "gt"
 
     def __post_init__(self) -> None:
         for room in self.room_types:
@@ -63,6 +71,13 @@ class ExperimentConfig:
             raise ValueError(f"experiment.num_envs must be >= 1, got {self.num_envs}")
         if self.scene_indices is not None:
             self.splits.check_train(tuple(self.scene_indices), "experiment.scene_indices")
+        if self.detector != "gt" and not (self.detector.startswith(LEARNED) and len(self.detector) > len(LEARNED)):
+            raise ValueError(f"experiment.detector must be 'gt' or 'learned:PATH', got {self.detector!r}")
+        if self.detector != "gt" and self.model.spec.depth:
+            raise ValueError(
+                f"experiment.detector: model {self.model.name!r} ranges each box's own object, which only the"
+                " ground-truth boxes name; use detector 'gt'"
+            )
 
     def scene_ids(self, split: str = "train", per_room: int | None = None) -> list[tuple[str, int]]:
         """(room, index) of every scene of `split` in the run's room types (the first `per_room` of
@@ -96,6 +111,7 @@ class AgentInputs:
     embedding_dim: int
     extractor: FeatureExtractor | None = None  # makes `features` for scenes as they are added
     cache_dir: str | None = None  # where the features are cached
+    detector: Detector = field(default_factory=GroundTruthDetector)  # the boxes the grid is built from
 
     def add_scene(self, scene: Scene) -> None:
         """The scene's CNN features, if the model looks at them (cached per scene on disk)."""
@@ -106,6 +122,7 @@ class AgentInputs:
     def drop_scene(self, scene: Scene) -> None:
         if self.features is not None:
             self.features.pop(scene.name, None)
+        self.detector.drop_scene(scene)
 
 
 def build_scenes(
@@ -135,11 +152,32 @@ def load_inputs(config: ExperimentConfig, scenes: list[Scene]) -> AgentInputs:
         extractor = FeatureExtractor(config.features)
         feature_dim = extractor.dim
     inputs = AgentInputs(
-        cosine, vectors, {} if spec.features else None, feature_dim, embedding_dim, extractor, config.world.cache_dir
+        cosine,
+        vectors,
+        {} if spec.features else None,
+        feature_dim,
+        embedding_dim,
+        extractor,
+        config.world.cache_dir,
+        make_detector(config),
     )
     for scene in scenes:
         inputs.add_scene(scene)
     return inputs
+
+
+def make_detector(config: ExperimentConfig) -> Detector:
+    """The run's detector; a learned one must label frames of the world's size."""
+    if config.detector == "gt":
+        return GroundTruthDetector()
+    detector = LearnedDetector(config.detector[len(LEARNED) :], cache_dir=config.world.cache_dir)
+    render = config.world.render
+    if (detector.config.frame_width, detector.config.frame_height) != (render.width, render.height):
+        raise ValueError(
+            f"experiment.detector {detector.path} labels {detector.config.frame_width}x{detector.config.frame_height}"
+            f" frames, but the world renders {render.width}x{render.height}"
+        )
+    return detector
 
 
 def model_config(config: ExperimentConfig, inputs: AgentInputs | None = None) -> ModelConfig:
@@ -167,7 +205,14 @@ def make_model(config: ExperimentConfig, inputs: AgentInputs | None = None) -> n
 
 def make_vec(config: ExperimentConfig, inputs: AgentInputs, source, num_envs: int) -> VecSearch:
     return VecSearch(
-        source, num_envs, config.model.spec, config.grid, inputs.cosine, inputs.target_vectors, inputs.features
+        source,
+        num_envs,
+        config.model.spec,
+        config.grid,
+        inputs.cosine,
+        inputs.target_vectors,
+        inputs.features,
+        inputs.detector,
     )
 
 

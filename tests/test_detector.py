@@ -203,3 +203,51 @@ def test_the_detector_commands_train_resume_score_and_draw(tmp_path):
     assert cv2.imread(str(tmp_path / "detector-bathroom.png")).shape == (240, 320, 3)
     refused = ctxnav("eval", "--weights", str(tmp_path / "test.json"))
     assert refused.returncode == 2 and "cannot be read as a detector file" in refused.stderr
+
+
+def test_a_policy_trains_and_evaluates_on_learned_detections(frames, tmp_path):
+    import subprocess
+    import sys
+
+    DetectorTrainer(tiny_training(steps=2), [frames], tmp_path / "detector").train()
+    weights = tmp_path / "detector" / CHECKPOINT_FILE
+    common = ["--width", "160", "--height", "120", "--cache-dir", str(tmp_path / "cache")]
+    train = [sys.executable, "-m", "ctxnav.services.cli", "train", "--model", "ours_grid", "--rooms", "bathroom"]
+    train += ["--indices", "1", "--targets", "Sink,LightSwitch", "--frames", "160", "--run-dir", str(tmp_path / "run")]
+    out = subprocess.run([*train, *common, "--detector", f"learned:{weights}"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert len(list((tmp_path / "cache").glob("bathroom_001-detections-*.npz"))) == 1
+    evaluate = [
+        sys.executable,
+        "-m",
+        "ctxnav.services.cli",
+        "eval",
+        "--checkpoint",
+        str(tmp_path / "run" / "checkpoints"),
+    ]
+    evaluate += ["--splits", "known_scenes_known_targets", "--episodes", "1", "--out-dir", str(tmp_path / "eval")]
+    evaluate += ["--cache-dir", str(tmp_path / "cache")]  # the world (160x120) comes with the checkpoint
+    for detector in (f"learned:{weights}", "gt"):
+        out = subprocess.run([*evaluate, "--detector", detector], capture_output=True, text=True)
+        assert out.returncode == 0 and "| Eval. set" in out.stdout, out.stderr
+        assert "evaluating known_scenes_known_targets (done)" in out.stderr
+    assert len(list((tmp_path / "cache").glob("bathroom_001-detections-*.npz"))) == 1  # reused, not recomputed
+    bad = subprocess.run([*evaluate, "--detector", "yolo"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "experiment.detector must be 'gt' or 'learned:PATH'" in bad.stderr
+
+
+def test_the_experiment_and_the_plan_name_their_detector(tmp_path):
+    from ctxnav.experiment import ExperimentConfig
+    from ctxnav.models.policies import ModelConfig
+    from ctxnav.reproduce.plan import ReproduceConfig, plan_cells
+
+    with pytest.raises(ValueError, match="experiment.detector"):
+        ExperimentConfig(detector="learned:")
+    with pytest.raises(ValueError, match="ground-truth boxes"):
+        ExperimentConfig(detector="learned:x.pt", model=ModelConfig(name="ours_depth"))
+    rows = {cell.row.name for cell in plan_cells(ReproduceConfig(main_seeds=1))}
+    assert "ours_gt" in rows and not rows & {"ours", "ours_spatial", "ours_no_context"}  # no detector: left out
+    with pytest.raises(ValueError, match="ours_no_context need a learned detector"):
+        ReproduceConfig(only=("ours_no_context",))
+    cells = plan_cells(ReproduceConfig(only=("ours", "ours_gt"), detector="learned:d.pt", main_seeds=1))
+    assert {c.row.name: c.experiment.detector for c in cells} == {"ours": "learned:d.pt", "ours_gt": "gt"}

@@ -17,7 +17,11 @@ from ctxnav.world.scene import Scene
 
 class Detector(Protocol):
     def detect(self, scene: Scene, state: int) -> np.ndarray:
-        """Boxes (N, 7) int32 for `state` of `scene`, largest first."""
+        """Boxes (N, 7) int32 for `state` of `scene` (ground truth: largest first; learned: best score first)."""
+        ...
+
+    def drop_scene(self, scene: Scene) -> None:
+        """Forget what is held for `scene` (a rotating pool evicted it)."""
         ...
 
 
@@ -26,3 +30,6 @@ class GroundTruthDetector:
 
     def detect(self, scene: Scene, state: int) -> np.ndarray:
         return scene.boxes(state)
+
+    def drop_scene(self, scene: Scene) -> None:
+        """Nothing to forget: the scene memoises its own boxes."""

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 
 from ctxnav.context.embeddings import EmbeddingConfig
 from ctxnav.evaluation import PAPER_SPLITS
-from ctxnav.experiment import ExperimentConfig
+from ctxnav.experiment import LEARNED, ExperimentConfig
 from ctxnav.models.policies import ModelConfig
 from ctxnav.reproduce.paper import UNSEEN, UNSEEN_TARGETS
 from ctxnav.world.classes import ROOM_TYPES, check_room_type
@@ -39,12 +39,17 @@ class Row:
     weights_from: str | None = None  # the row whose chosen weights this row evaluates
     eval_grid_step: float | None = None  # evaluate at this lattice step (metres) instead of the training one
     splits: tuple[str, ...] = PAPER_SPLITS  # the splits evaluated (the paper's three, or fewer)
+    learned_detector: bool = False  # the grid from the plan's learned detector (`ReproduceConfig.detector`)
 
 
 ROWS: tuple[Row, ...] = (
     Row("random", "Random", "random", trains=False),
     Row("baseline", "Baseline", "baseline", main=True),
     Row("gcn", "GCN", "gcn", main=True),
+    # The paper's Ours rows: the grid from a learned detector (its YOLOv3; ours `ctxnav detector train`).
+    Row("ours", "Ours", "ours", learned_detector=True),
+    Row("ours_spatial", "Ours (spatial)", "ours", embedding="spatial", learned_detector=True),
+    Row("ours_no_context", "Ours (w/o context)", "ours_no_context", learned_detector=True),
     Row("ours_gt", "Ours (GT)", "ours", main=True),
     Row("ours_gt_spatial", "Ours (GT & spatial)", "ours", embedding="spatial"),
     Row(
@@ -104,6 +109,7 @@ class ReproduceConfig:
     actors: int | None = None  # actor processes per cell (None: one per CPU beyond the learner's)
     zenoh_port: int = 7447  # the cells' learner endpoint on 127.0.0.1
     metrics_port: int = 9100  # the cells' learner /metrics (evaluator +2, actors +10): move it beside another cluster
+    detector: str | None = None  # "learned:PATH": the detector of the Ours rows (without it they are left out)
 
     def __post_init__(self) -> None:
         for name in ("budget_frames", "seeds", "main_seeds", "episodes", "evaluations"):
@@ -115,6 +121,11 @@ class ReproduceConfig:
             check_room_type(room)
         if not self.rooms:
             raise ValueError("reproduce.rooms must name at least one room type")
+        if self.detector is not None and not self.detector.startswith(LEARNED):
+            raise ValueError(f"reproduce.detector must be learned:PATH, got {self.detector!r}")
+        needing = [name for name in self.only if get_row(name).learned_detector]
+        if needing and self.detector is None:
+            raise ValueError(f"reproduce.detector: rows {', '.join(needing)} need a learned detector (learned:PATH)")
 
     @property
     def eval_every_frames(self) -> int:
@@ -155,6 +166,7 @@ def cell_experiment(
         embedding=replace(EmbeddingConfig(), name=row.embedding, cache_dir=base.embedding.cache_dir),
         learner=replace(base.learner, total_frames=config.budget_frames),
         seed=seed,
+        detector=config.detector if row.learned_detector else "gt",
     )
 
 
@@ -167,8 +179,8 @@ def plan_cells(config: ReproduceConfig, base: ExperimentConfig | None = None) ->
             wanted.add(source)
     cells = []
     for row in ROWS:
-        if row.name not in wanted:
-            continue
+        if row.name not in wanted or (row.learned_detector and config.detector is None):
+            continue  # rows of a learned detector need one (`__post_init__` refuses naming them without it)
         source = get_row(row.weights_from) if row.weights_from else row  # whose weights (and seeds)
         seeds = 1 if row.model == "random" else max(config.seeds, config.main_seeds if source.main else 1)
         for seed in range(seeds):

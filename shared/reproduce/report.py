@@ -334,6 +334,17 @@ def _depth(with_depth: str, without: str) -> Callable:
     return check
 
 
+def _detector_cost(get):
+    parts, holds = [], []
+    for split, name in ((UNSEEN, "unseen scenes"), (UNSEEN_TARGETS, "unseen targets")):
+        fa, fb = get("Ours (GT)", split, "done"), get("Ours", split, "done")
+        if fa is not None and fb is not None:
+            cost = fa.average[1] - fb.average[1]
+            parts.append(f"{name}: {fa.average[1]:.1f}% with ground truth vs {fb.average[1]:.1f}% ({cost:+.1f} points)")
+            holds.append(cost >= 0)
+    return ("; ".join(parts), all(holds)) if parts else None
+
+
 CLAIMS = (
     Claim("Ours (GT) above Baseline by >= 20 points of success on unseen scenes (paper 55.9 vs 17.2)",
           _gap("Ours (GT)", "Baseline", 20)),
@@ -351,6 +362,8 @@ CLAIMS = (
           _depth("Ours (GT + depth; ours)", "Ours (GT)")),
     Claim("Depth cuts done failures, grid-only models: ours_grid + depth against ours_grid",
           _depth("ours_grid + depth (ours)", "ours_grid (ours, not the paper's)")),
+    Claim("A learned detector costs success: Ours (GT) above Ours (the authors' logs: 56.3 vs 48.2 on unseen"
+          " scenes, 47.1 vs 34.8 on unseen objects: 8 and 12 points)", _detector_cost),
     Claim("Goal of the issue (our world): Ours (GT) success >= 60% and SPL >= 25 (paper 55.9 / 18.9)", _goal),
 )  # fmt: skip
 
