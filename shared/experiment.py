@@ -114,7 +114,9 @@ class AgentInputs:
     detector: Detector = field(default_factory=GroundTruthDetector)  # the boxes the grid is built from
 
     def add_scene(self, scene: Scene) -> None:
-        """The scene's CNN features, if the model looks at them (cached per scene on disk)."""
+        """The scene's CNN features, if the model looks at them (cached per scene on disk), and its
+        detections, if the detector computes them."""
+        self.detector.add_scene(scene)
         if self.extractor is not None and self.features is not None:
             progress = Progress(scene.num_states, f"features {scene.name}", unit="states")
             self.features[scene.name] = scene_features(scene, self.extractor, self.cache_dir, progress)
@@ -167,8 +169,10 @@ def load_inputs(config: ExperimentConfig, scenes: list[Scene]) -> AgentInputs:
 
 
 def make_detector(config: ExperimentConfig) -> Detector:
-    """The run's detector; a learned one must label frames of the world's size."""
-    if config.detector == "gt":
+    """The run's detector; a learned one must label frames of the world's size. A model that reads no
+    boxes (the Baseline) gets the ground truth's, which costs nothing (and it never looks)."""
+    spec = config.model.spec
+    if config.detector == "gt" or not (spec.grid or spec.class_scores):
         return GroundTruthDetector()
     detector = LearnedDetector(config.detector[len(LEARNED) :], cache_dir=config.world.cache_dir)
     render = config.world.render

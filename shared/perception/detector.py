@@ -20,6 +20,10 @@ class Detector(Protocol):
         """Boxes (N, 7) int32 for `state` of `scene` (ground truth: largest first; learned: best score first)."""
         ...
 
+    def add_scene(self, scene: Scene) -> None:
+        """Get ready to detect in `scene` (a learned detector labels all its states now, not mid-episode)."""
+        ...
+
     def drop_scene(self, scene: Scene) -> None:
         """Forget what is held for `scene` (a rotating pool evicted it)."""
         ...
@@ -30,6 +34,9 @@ class GroundTruthDetector:
 
     def detect(self, scene: Scene, state: int) -> np.ndarray:
         return scene.boxes(state)
+
+    def add_scene(self, scene: Scene) -> None:
+        """Nothing to prepare: the scene's boxes are observed with the scene."""
 
     def drop_scene(self, scene: Scene) -> None:
         """Nothing to forget: the scene memoises its own boxes."""

@@ -131,6 +131,10 @@ class LearnedDetector:
         self._scenes[scene.name] = boxes, offsets
         return boxes, offsets
 
+    def add_scene(self, scene: Scene) -> None:
+        """Label every state of `scene` now (or load them): a pool adding a scene, not an episode, waits."""
+        self._scene_detections(scene)
+
     def drop_scene(self, scene: Scene) -> None:
         """Forget a scene's detections (a rotating pool evicted it); the disk cache keeps them."""
         self._scenes.pop(scene.name, None)
