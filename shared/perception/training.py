@@ -60,6 +60,9 @@ class DetectorTrainConfig:
     min_pixels: int = 16  # ground-truth boxes with fewer visible pixels are not targets (a few pixels of
     # an object behind another cannot be recognised, and the paper's grid cell is 25x19 pixels)
     checkpoint_seconds: float = 60.0  # a killed run loses at most this much training
+    # Convolutions in bfloat16 (weights, optimiser and loss stay float32): 1.7-2x faster per frame where
+    # the CPU has AMX or AVX-512 BF16 (measured: docs/detector.md); "auto" uses it only there.
+    precision: str = "auto"  # "auto", "bfloat16" or "float32"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -68,6 +71,21 @@ class DetectorTrainConfig:
                 raise ValueError(f"detector_train.{name} must be >= 1, got {getattr(self, name)}")
         if self.learning_rate <= 0 or self.warmup_steps < 0 or self.weight_decay < 0:
             raise ValueError("detector_train.learning_rate must be > 0, warmup_steps and weight_decay >= 0")
+        if self.precision not in ("auto", "bfloat16", "float32"):
+            raise ValueError(f"detector_train.precision must be auto, bfloat16 or float32, got {self.precision!r}")
+
+    @property
+    def bfloat16(self) -> bool:
+        return self.precision == "bfloat16" or (self.precision == "auto" and cpu_has_bfloat16())
+
+
+def cpu_has_bfloat16() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (Intel AMX or AVX-512 BF16): then it is the faster type."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 def augment(
@@ -154,7 +172,9 @@ class DetectorTrainer:
         x, boxes = self.batch()
         targets = make_targets(boxes, cfg.detector, (cfg.detector.frame_width, cfg.detector.frame_height))
         self.model.train()
-        losses = detection_loss(self.model(x), targets)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bfloat16):
+            outputs = self.model(x)
+        losses = detection_loss(outputs, targets)  # in float32: it widens the outputs
         lr = _learning_rate(cfg, self.step)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
