@@ -183,6 +183,11 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
         computed = precompute_features(scenes, config, workers=args.workers)
         print(f"CNN features of {len(scenes)} scenes: {computed} computed, {len(scenes) - computed} already cached")
+    if args.detector:
+        from ctxnav.perception.learned import precompute_detections
+
+        computed = precompute_detections(scenes, config, args.detector, workers=args.workers)
+        print(f"detections of {len(scenes)} scenes: {computed} computed, {len(scenes) - computed} already cached")
     return 0
 
 
@@ -421,6 +426,7 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also cache the CNN features (default backbone) that the Baseline, GCN and Ours models read",
     )
+    p.add_argument("--detector", metavar="PATH", help="also cache this learned detector's detections (detector.pt)")
     _add_world_args(p)
 
 

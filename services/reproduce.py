@@ -26,10 +26,11 @@ import torch
 
 from ctxnav.config import merge, to_dict
 from ctxnav.evaluation import BEST_FILE, SPLITS, VALIDATION, BestWeights, EvalConfig, EvaluationSuite, write_reports
-from ctxnav.experiment import ExperimentConfig, make_model
+from ctxnav.experiment import LEARNED, ExperimentConfig, make_model
 from ctxnav.learning.chance import random_policy_expectation
 from ctxnav.learning.checkpoint import Checkpoint, CheckpointDir, read_checkpoint
 from ctxnav.models.features import precompute_features
+from ctxnav.perception.learned import precompute_detections
 from ctxnav.reproduce.plan import Cell, ReproduceConfig, plan_cells
 from ctxnav.reproduce.report import render_report
 from ctxnav.reproduce.results import RESULT_FILE, Played, machine, write_result
@@ -78,7 +79,7 @@ class PlanRunner:
         previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
         torch.set_num_threads(1)  # evaluations: small networks, and a waiting second thread costs 25x on a busy host
         try:
-            self._precompute_features()
+            self._precompute_inputs()
             for k, cell in enumerate(self.cells, 1):
                 folder = cell_folder(self.config, cell)
                 if (folder / RESULT_FILE).exists():
@@ -99,23 +100,31 @@ class PlanRunner:
         print(f"every cell has its result; report in {out} (docs/results.md: ctxnav reproduce --report)")
         return 0
 
-    def _precompute_features(self) -> None:
-        """The CNN features of every scene the unfinished cells train or evaluate on, computed first and in
-        parallel: otherwise a cell's actors and evaluator would each render and extract them at its start."""
-        by_world: dict[tuple, tuple[ExperimentConfig, set[tuple[str, int]]]] = {}
+    def _precompute_inputs(self) -> None:
+        """The CNN features and learned detections of every scene the unfinished cells train or evaluate
+        on, computed first and in parallel: otherwise a cell's actors and evaluator would each render
+        and compute them at its start."""
+        features: dict[tuple, tuple[ExperimentConfig, set[tuple[str, int]]]] = {}
+        detections: dict[tuple, set[tuple[str, int]]] = {}
         for cell in self.cells:
-            if not cell.experiment.model.spec.features or (cell_folder(self.config, cell) / RESULT_FILE).exists():
+            if (cell_folder(self.config, cell) / RESULT_FILE).exists():
                 continue
             exp = self._evaluated_experiment(cell)
             scene_sets = {SPLITS[split][0] for split in cell.row.splits}
             if cell.row.trains:
                 scene_sets |= {"train", "validation"}  # trained on; weights chosen on
-            scenes = [scene for which in sorted(scene_sets) for scene in exp.scene_ids(which)]
-            key = (exp.world, exp.features)
-            by_world.setdefault(key, (exp, set()))[1].update(scenes)
-        for exp, scenes in by_world.values():
-            computed = precompute_features(sorted(scenes), exp.world, exp.features, workers=os.cpu_count() or 1)
+            scenes = {scene for which in sorted(scene_sets) for scene in exp.scene_ids(which)}
+            if exp.model.spec.features:
+                features.setdefault((exp.world, exp.features), (exp, set()))[1].update(scenes)
+            if exp.detector.startswith(LEARNED):
+                detections.setdefault((exp.world, exp.detector), set()).update(scenes)
+        workers = os.cpu_count() or 1
+        for exp, scenes in features.values():
+            computed = precompute_features(sorted(scenes), exp.world, exp.features, workers=workers)
             print(f"reproduce: CNN features of {len(scenes)} scenes ready ({computed} computed now)", file=sys.stderr)
+        for (world, detector), scenes in detections.items():
+            computed = precompute_detections(sorted(scenes), world, detector[len(LEARNED) :], workers=workers)
+            print(f"reproduce: detections of {len(scenes)} scenes ready ({computed} computed now)", file=sys.stderr)
 
     @staticmethod
     def _evaluated_experiment(cell: Cell) -> ExperimentConfig:

@@ -251,3 +251,19 @@ def test_the_experiment_and_the_plan_name_their_detector(tmp_path):
         ReproduceConfig(only=("ours_no_context",))
     cells = plan_cells(ReproduceConfig(only=("ours", "ours_gt"), detector="learned:d.pt", main_seeds=1))
     assert {c.row.name: c.experiment.detector for c in cells} == {"ours": "learned:d.pt", "ours_gt": "gt"}
+
+
+def test_detections_precompute_in_parallel_into_the_same_cache(frames, small_world, tmp_path):
+    from ctxnav.perception.learned import precompute_detections
+
+    DetectorTrainer(tiny_training(steps=1), [frames], tmp_path / "run").train()
+    weights = tmp_path / "run" / CHECKPOINT_FILE
+    world = replace(small_world, cache_dir=str(tmp_path / "cache"))
+    scenes = [("bathroom", 4), ("bathroom", 2)]
+    assert precompute_detections(scenes, world, weights, workers=2, show_progress=False) == 2
+    assert precompute_detections(scenes, world, weights, workers=2, show_progress=False) == 0
+    cached = LearnedDetector(weights, cache_dir=world.cache_dir)
+    cached.model = None  # answers from the cache alone
+    scene = Scene("bathroom", 4, world)
+    direct = LearnedDetector(weights).frames(np.stack([scene.rgb(s) for s in (0, 5)]))
+    assert all(np.array_equal(cached.detect(scene, s), d) for s, d in zip((0, 5), direct))

@@ -14,7 +14,6 @@ import contextlib
 import hashlib
 import importlib.resources
 import logging
-import multiprocessing as mp
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -208,7 +207,7 @@ def scene_features(
 _worker_extractor: FeatureExtractor | None = None
 
 
-def _features_job(job: tuple[str, int, WorldConfig, FeatureConfig]) -> int:
+def _features_job(job: tuple[str, int, WorldConfig, FeatureConfig]) -> None:
     """One scene's features into the cache (a worker: one torch thread, its extractor kept)."""
     from ctxnav.world.scene import Scene
 
@@ -217,9 +216,7 @@ def _features_job(job: tuple[str, int, WorldConfig, FeatureConfig]) -> int:
     torch.set_num_threads(1)  # one process per core: a second thread each only contends
     if _worker_extractor is None or _worker_extractor.config != config:
         _worker_extractor = FeatureExtractor(config)
-    scene = Scene(room, index, world)
-    scene_features(scene, _worker_extractor, world.cache_dir)
-    return scene.num_states
+    scene_features(Scene(room, index, world), _worker_extractor, world.cache_dir)
 
 
 def precompute_features(
@@ -229,38 +226,17 @@ def precompute_features(
     workers: int = 1,
     show_progress: bool = True,
 ) -> int:
-    """Cache the features of every scene in `scene_ids` that lacks them, a scene per worker process.
-
-    Run before training so that the actors and the evaluator, which would otherwise each render and
-    extract the same scenes at their start, find them cached. Returns how many scenes were computed.
-    """
-    from ctxnav.progress import Progress
+    """Cache the features of every scene in `scene_ids` that lacks them, a scene per worker process
+    (`run_per_scene`). Returns how many scenes were computed."""
+    from ctxnav.world.precompute import run_per_scene
     from ctxnav.world.scene import Scene
 
     if world.cache_dir is None:
         raise ValueError("precompute_features needs world.cache_dir")
     meta_extractor = FeatureExtractor(config)
-    todo = []
+    jobs = []
     for room, index in dict.fromkeys(scene_ids):
         scene = Scene(room, index, world)
         if not features_path(world.cache_dir, scene, meta_extractor).exists():
-            todo.append((scene.num_states, (room, index, world, config)))
-    progress = None
-    if show_progress and todo:
-        progress = Progress(sum(n for n, _ in todo), "features", unit="states")
-        print(f"features: {len(todo)} scenes, {progress.total} states, on {workers} processes; the line"
-              " below moves as each scene finishes", file=progress.stream, flush=True)  # fmt: skip
-    jobs = [job for _, job in sorted(todo, key=lambda t: -t[0])]  # largest first: the last worker finishes soonest
-
-    def done(states: int) -> None:
-        if progress is not None:
-            progress.update(states)
-
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            done(_features_job(job))
-    else:
-        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-            for states in pool.imap_unordered(_features_job, jobs):
-                done(states)
-    return len(jobs)
+            jobs.append((scene.num_states, (room, index, world, config)))
+    return run_per_scene(_features_job, jobs, "features", workers, show_progress)

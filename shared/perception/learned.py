@@ -22,7 +22,8 @@ from ctxnav.progress import Progress
 from ctxnav.storage import CacheError, key_hash, read_npz, write_npz
 from ctxnav.world.boxes import BOX_COLUMNS, CLASS_ID, INSTANCE, PIXELS, X1, X2, Y1, Y2
 from ctxnav.world.classes import CLASS_NAMES
-from ctxnav.world.scene import Scene
+from ctxnav.world.precompute import run_per_scene
+from ctxnav.world.scene import Scene, WorldConfig
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +70,13 @@ def load_detector(path: str | Path) -> tuple[CenterNet, dict]:
 class LearnedDetector:
     """Detections of a trained CenterNet, computed once per scene state and cached."""
 
-    def __init__(self, path: str | Path, threshold: float | None = None, cache_dir: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        threshold: float | None = None,
+        cache_dir: str | Path | None = None,
+        show_progress: bool = True,
+    ) -> None:
         self.path = Path(path)
         self.model, state = load_detector(self.path)
         self.config: DetectorConfig = self.model.config
@@ -78,6 +85,7 @@ class LearnedDetector:
         self.threshold = float(threshold if threshold is not None else fallback)
         self.digest = hashlib.sha256(self.path.read_bytes()).hexdigest()[:16]
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.show_progress = show_progress  # a line per scene labelled (off in `precompute_detections`' workers)
         self._scenes: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # scene name -> (boxes, offsets)
 
     def key(self) -> dict:
@@ -105,11 +113,20 @@ class LearnedDetector:
         """(N, H, W, 3) uint8 frames -> each frame's box rows, as `detect` gives them."""
         return [detections_to_boxes(d) for d in self.detections(rgb)]
 
+    def _meta(self, scene: Scene) -> dict:
+        return {"scene": scene.cache_meta(), **self.key()}
+
+    def cache_path(self, scene: Scene) -> Path | None:
+        """Where the scene's detections are cached (None: no cache folder)."""
+        if self.cache_dir is None:
+            return None
+        return self.cache_dir / f"{scene.name}-detections-{key_hash(self._meta(scene))[:16]}.npz"
+
     def _scene_detections(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         if scene.name in self._scenes:
             return self._scenes[scene.name]
-        meta = {"scene": scene.cache_meta(), **self.key()}
-        path = None if self.cache_dir is None else self.cache_dir / f"{scene.name}-detections-{key_hash(meta)[:16]}.npz"
+        meta = self._meta(scene)
+        path = self.cache_path(scene)
         if path is not None and path.exists():
             try:
                 found = read_npz(path, meta, ("boxes", "offsets"))
@@ -119,11 +136,12 @@ class LearnedDetector:
                 log.warning("ignoring detection cache: %s; it will be rebuilt", e)
                 path.unlink(missing_ok=True)
         per_state: list[np.ndarray] = []
-        progress = Progress(scene.num_states, f"detections {scene.name}", unit="states")
+        progress = Progress(scene.num_states, f"detections {scene.name}", unit="states") if self.show_progress else None
         for a in range(0, scene.num_states, BATCH):
             states = range(a, min(a + BATCH, scene.num_states))
             per_state.extend(self.frames(np.stack([scene.rgb(s) for s in states])))
-            progress.update(len(states))
+            if progress is not None:
+                progress.update(len(states))
         boxes = np.concatenate(per_state) if per_state else np.zeros((0, len(BOX_COLUMNS)), np.int32)
         offsets = np.cumsum([0, *map(len, per_state)]).astype(np.int64)
         if path is not None:
@@ -138,3 +156,32 @@ class LearnedDetector:
     def drop_scene(self, scene: Scene) -> None:
         """Forget a scene's detections (a rotating pool evicted it); the disk cache keeps them."""
         self._scenes.pop(scene.name, None)
+
+
+_worker_detector: LearnedDetector | None = None
+
+
+def _detections_job(job: tuple[str, int, WorldConfig, str, float]) -> None:
+    """One scene's detections into the cache (a worker: one torch thread, its detector kept)."""
+    global _worker_detector
+    room, index, world, path, threshold = job
+    torch.set_num_threads(1)  # one process per core: a second thread each only contends
+    if _worker_detector is None or (str(_worker_detector.path), _worker_detector.threshold) != (path, threshold):
+        _worker_detector = LearnedDetector(path, threshold, world.cache_dir, show_progress=False)
+    _worker_detector.add_scene(Scene(room, index, world))
+
+
+def precompute_detections(
+    scene_ids: list[tuple[str, int]], world: WorldConfig, path: str | Path, workers: int = 1, show_progress: bool = True
+) -> int:
+    """Cache the learned detector's detections of every scene in `scene_ids` that lacks them, a scene per
+    worker process (`run_per_scene`). Returns how many scenes were computed."""
+    if world.cache_dir is None:
+        raise ValueError("precompute_detections needs world.cache_dir")
+    detector = LearnedDetector(path, cache_dir=world.cache_dir)
+    jobs = []
+    for room, index in dict.fromkeys(scene_ids):
+        scene = Scene(room, index, world)
+        if not detector.cache_path(scene).exists():
+            jobs.append((scene.num_states, (room, index, world, str(detector.path), detector.threshold)))
+    return run_per_scene(_detections_job, jobs, "detections", workers, show_progress)

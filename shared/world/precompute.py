@@ -8,7 +8,9 @@ chunks and writes its cache file atomically once they are all in.
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -95,3 +97,35 @@ def precompute(
             for result in pool.imap_unordered(_render_chunk, jobs):
                 collect(result)
     return reports
+
+
+def run_per_scene(
+    work: Callable[[Any], object], jobs: list[tuple[int, Any]], label: str, workers: int, show_progress: bool = True
+) -> int:
+    """`work(job)` for each (states, job) of `jobs`, one scene per worker process (spawned), the largest
+    first so that the last worker finishes soonest, with a progress line in states. For per-scene work
+    derived from renders (CNN features, detections) that the actors and the evaluator would otherwise
+    each do at their start. `work` is a module-level function; returns how many jobs ran."""
+    progress = None
+    if show_progress and jobs:
+        progress = Progress(sum(n for n, _ in jobs), label, unit="states")
+        print(f"{label}: {len(jobs)} scenes, {progress.total} states, on {workers} processes; the line"
+              " below moves as each scene finishes", file=progress.stream, flush=True)  # fmt: skip
+    ordered = sorted(jobs, key=lambda t: -t[0])
+    states = [n for n, _ in ordered]
+    if workers <= 1 or len(ordered) <= 1:
+        for n, job in ordered:
+            work(job)
+            if progress is not None:
+                progress.update(n)
+    else:
+        with mp.get_context("spawn").Pool(min(workers, len(ordered))) as pool:
+            for k, _ in pool.imap_unordered(_indexed, [(work, k, job) for k, (_, job) in enumerate(ordered)]):
+                if progress is not None:
+                    progress.update(states[k])
+    return len(ordered)
+
+
+def _indexed(item: tuple[Callable[[Any], object], int, Any]) -> tuple[int, object]:
+    work, k, job = item
+    return k, work(job)
