@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The learned detector of docs/detector.md: train (resumable: run again after an interruption), score on
+# the train and the unseen test scenes, draw Fig. 4. Settings by environment:
+#   RUN (runs/detector), STEPS (the config's default), MINUTES (unset: to the end), EXTRA (more train flags)
+set -euo pipefail
+cd "$(dirname "$0")/../../.."
+RUN=${RUN:-runs/detector}
+.venv/bin/ctxnav detector train --run-dir "$RUN" ${STEPS:+--steps "$STEPS"} ${MINUTES:+--minutes "$MINUTES"} ${EXTRA:-}
+for split in train test; do
+    .venv/bin/ctxnav detector eval --weights "$RUN/detector.pt" --split "$split" --frames-per-scene 64 \
+        --json "docs/evidence/issue11/metrics-$split.json"
+done
+.venv/bin/ctxnav detector show --weights "$RUN/detector.pt" --split test --out-dir docs
