@@ -192,11 +192,11 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from ctxnav.benchmarks import learning, pool, states, world
+    from ctxnav.benchmarks import detector, learning, pool, states, world
     from ctxnav.services import startup, throughput
     from ctxnav.storage import write_json
 
-    suites = {"world": world, "states": states, "pool": pool, "learning": learning}
+    suites = {"world": world, "states": states, "pool": pool, "learning": learning, "detector": detector}
     suites |= {"throughput": throughput, "startup": startup}
     suite = suites[args.suite]
     result = suite.run(quick=args.quick, **({"model": args.model} if args.suite == "throughput" else {}))
@@ -433,12 +433,13 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "suite",
-        choices=["world", "states", "pool", "learning", "throughput", "startup"],
+        choices=["world", "states", "pool", "learning", "throughput", "startup", "detector"],
         help="world: scenes, renders, steps, cache; states: the box pass's cost and its agreement with 400x300"
         " renders; pool: an actor's memory rotating through 1,000 scenes per room type;"
         " learning: context grid, policy inference, learner updates; startup: the main command on an"
         " empty cache, seconds to the first learned frames;"
-        " throughput: the learner and actors as processes",
+        " throughput: the learner and actors as processes; detector: the learned detector's inference,"
+        " training step and scene labelling times",
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
     p.add_argument("--model", default="ours_grid", help="throughput only: the policy the cluster runs")

@@ -1,0 +1,145 @@
+"""`ctxnav bench detector`: the learned detector's speed (issue 11's goal: at most 15 ms a 400x300
+frame on one core), what labelling a whole scene costs, and a training step in each precision.
+
+The network's weights do not change its speed, so an untrained one is timed; the frames are real
+renders of kitchen 0 (the busiest room type). Everything runs on one torch thread, as the services do.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from ctxnav.perception.centernet import CenterNet, DetectorConfig, decode, detection_loss, make_targets, preprocess
+from ctxnav.perception.dataset import render_frames
+from ctxnav.perception.training import AugmentConfig, augment, cpu_has_bfloat16
+from ctxnav.world.boxes import PIXELS
+from ctxnav.world.render import RenderConfig
+from ctxnav.world.scene import Scene, WorldConfig
+
+VARIANTS = {  # name: what differs from the default DetectorConfig
+    "default": {},
+    "input 0.8": {"input_scale": 0.8},
+    "narrow": {"widths": (16, 24, 48, 96, 160), "head_width": 48},
+    "wide": {"widths": (24, 48, 96, 160, 256), "head_width": 96},
+}
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()  # warm-up: first calls allocate
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1e3
+
+
+def bench_inference(frames: np.ndarray, config: DetectorConfig, repeats: int) -> dict:
+    """ms a frame, preprocessing and decoding included, at batch 1 (an actor's one view) and batch 32
+    (a scene labelled in batches)."""
+    net = CenterNet(config).fold_batchnorm().to(memory_format=torch.channels_last)
+
+    def run(batch: np.ndarray) -> None:
+        with torch.inference_mode():
+            decode(net(preprocess(batch, config)), config, 0.3)
+
+    batch = frames[:32]
+    return {
+        "parameters": sum(p.numel() for p in net.parameters()),
+        "input": list(config.input_size),
+        "ms_batch1": _median_ms(lambda: run(frames[:1]), repeats * 4),
+        "ms_batch32": _median_ms(lambda: run(batch), repeats) / len(batch),
+    }
+
+
+def bench_training(frames, config: DetectorConfig, repeats: int) -> dict:
+    """ms a frame of one training step (batch 16, forward, loss, backward, AdamW), each precision, and
+    of preparing a frame (PNG decode, augmentation, targets)."""
+    net = CenterNet(config).to(memory_format=torch.channels_last)
+    optimizer = torch.optim.AdamW(net.parameters(), 1e-3)
+    rng = np.random.default_rng(0)
+    picks = [i % len(frames) for i in range(16)]
+
+    def prepare() -> tuple[torch.Tensor, object]:
+        images, boxes = [], []
+        for i in picks:
+            image, b = augment(frames.image(i), frames.frame_boxes(i), AugmentConfig(), rng)
+            images.append(image)
+            boxes.append(b[b[:, PIXELS] >= 16])
+        size = (config.frame_width, config.frame_height)
+        return preprocess(np.stack(images), config), make_targets(boxes, config, size)
+
+    x, targets = prepare()
+
+    def step(bf16: bool) -> None:
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            outputs = net(x)
+        loss = detection_loss(outputs, targets).total
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    row = {"prepare_ms": _median_ms(prepare, repeats) / len(picks)}
+    row["float32_ms"] = _median_ms(lambda: step(False), repeats) / len(picks)
+    row["bfloat16_ms"] = _median_ms(lambda: step(True), repeats) / len(picks) if cpu_has_bfloat16() else None
+    return row
+
+
+def bench_scene(scene: Scene, config: DetectorConfig) -> dict:
+    """Labelling every state of a scene as `LearnedDetector` does: rendering each frame, then the network."""
+    net = CenterNet(config).fold_batchnorm().to(memory_format=torch.channels_last)
+    render = network = 0.0
+    for a in range(0, scene.num_states, 32):
+        t0 = time.perf_counter()
+        rgb = np.stack([scene.rgb(s) for s in range(a, min(a + 32, scene.num_states))])
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            decode(net(preprocess(rgb, config)), config, 0.3)
+        render, network = render + t1 - t0, network + time.perf_counter() - t1
+    return {"scene": scene.name, "states": scene.num_states, "render_s": render, "network_s": network}
+
+
+def run(quick: bool = False) -> dict:
+    torch.set_num_threads(1)
+    render = RenderConfig(width=200, height=150) if quick else RenderConfig()
+    world = WorldConfig(render=render)
+    base = DetectorConfig(frame_width=render.width, frame_height=render.height)
+    kitchen = Scene("kitchen", 0, world)
+    frames = render_frames(kitchen, 32, seed=0)
+    rgb = np.stack([frames.image(i) for i in range(len(frames))])
+    repeats = 2 if quick else 5
+    inference = {name: bench_inference(rgb, replace(base, **changes), repeats) for name, changes in VARIANTS.items()}
+    return {
+        "threads": 1,
+        "frame": [render.width, render.height],
+        "bfloat16_hardware": cpu_has_bfloat16(),
+        "inference": inference,
+        "training": bench_training(frames, base, repeats),
+        "scene": bench_scene(Scene("bathroom", 0, world) if quick else kitchen, base),
+    }
+
+
+def table(result: dict) -> str:
+    w, h = result["frame"]
+    lines = [f"detector inference on one thread, {w}x{h} frames (goal: at most 15 ms a 400x300 frame)", ""]
+    lines.append(f"{'variant':<10} {'params':>8} {'input':>9} {'ms (batch 1)':>13} {'ms/frame (batch 32)':>20}")
+    for name, r in result["inference"].items():
+        size = f"{r['input'][0]}x{r['input'][1]}"
+        lines.append(f"{name:<10} {r['parameters']:>8} {size:>9} {r['ms_batch1']:>13.1f} {r['ms_batch32']:>20.1f}")
+    t = result["training"]
+    bf16 = f"{t['bfloat16_ms']:.1f}" if t["bfloat16_ms"] is not None else "n/a (no bfloat16 hardware)"
+    lines += [
+        "",
+        f"training (default, batch 16), ms a frame: prepare {t['prepare_ms']:.1f}, step float32"
+        f" {t['float32_ms']:.1f}, bfloat16 {bf16}",
+    ]
+    s = result["scene"]
+    lines.append(
+        f"labelling {s['scene']} ({s['states']} states): render {s['render_s']:.1f} s, network {s['network_s']:.1f} s"
+    )
+    return "\n".join(lines)
