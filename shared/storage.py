@@ -85,9 +85,11 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
     return atomic_write(path, lambda f: f.write(encoded.tobytes()))
 
 
-def write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray]) -> None:
-    """Write `arrays` and the key `meta` to `path` atomically."""
-    atomic_write(path, lambda f: np.savez(f, key=np.frombuffer(key_text(meta).encode(), dtype=np.uint8), **arrays))
+def write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
+    """Write `arrays` and the key `meta` to `path` atomically; `compress` for files kept in git (caches
+    stay uncompressed: they load faster)."""
+    save = np.savez_compressed if compress else np.savez
+    atomic_write(path, lambda f: save(f, key=np.frombuffer(key_text(meta).encode(), dtype=np.uint8), **arrays))
 
 
 def read_npz(path: Path, meta: dict, names: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -78,7 +78,7 @@ def write_result(folder: str | Path, record: dict, played: Played) -> Path:
             ep = Episodes.of(stats)
             for name in ("rooms", "success", "spl", "outcome"):
                 arrays[_key(split, mode, name)] = getattr(ep, name)
-    write_npz(folder / EPISODES_FILE, {"format": RESULT_FORMAT}, arrays)
+    write_npz(folder / EPISODES_FILE, {"format": RESULT_FORMAT}, arrays, compress=True)  # evidence kept in git
     return write_json(folder / RESULT_FILE, {"format": RESULT_FORMAT, **record})
 
 
