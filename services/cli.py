@@ -97,8 +97,8 @@ EXPERIMENT_FLAGS = (
     Flag(
         "--detector",
         "detector",
-        help="whose boxes make the grid: gt (ground truth: the paper's Ours (GT)) or learned:PATH"
-        " (a `ctxnav detector train` file: the paper's Ours)",
+        help="whose boxes make the grid: gt (ground truth: the paper's Ours (GT)), learned:PATH"
+        " (a `ctxnav detector train` file: the paper's Ours) or noisy:PATH (a `detector fit-noise` model)",
     ),
     *(flag.under("world") for flag in WORLD_FLAGS),
 )
@@ -394,6 +394,13 @@ def cmd_detector(args: argparse.Namespace) -> int:
         if args.json:
             write_json(args.json, result)
         return 0
+    if args.action == "fit-noise":
+        out = args.noise_out or str(Path(args.weights).with_name("noise.json"))
+        model = detector.fit_noise(args.weights, rooms, world, args.frames_per_scene, out)
+        print(f"noise model in {out}: misses {100 * model.miss.mean():.1f}% of boxes (mean over classes and sizes),"
+              f" {model.false_positives.sum():.2f} false detections a frame, centre jitter"
+              f" {model.jitter[0]:.3f} x {model.jitter[1]:.3f} of the box")  # fmt: skip
+        return 0
     for path in detector.show(args.weights, args.split, rooms, world, args.out_dir, args.frames):
         print(f"wrote {path}")
     return 0
@@ -523,8 +530,9 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
 def _detector_args(p: argparse.ArgumentParser) -> None:
     from ctxnav.perception.training import DetectorTrainConfig
 
-    p.add_argument("action", choices=["train", "eval", "show"], help="train: train (or resume) a detector in"
-                   " --run-dir; eval: its mAP@0.5 and F1 on a split; show: pictures of its detections")  # fmt: skip
+    p.add_argument("action", choices=["train", "eval", "show", "fit-noise"], help="train: train (or resume) a"
+                   " detector in --run-dir; eval: its mAP@0.5 and F1 on a split; show: pictures of its detections;"
+                   " fit-noise: a noise model of it from train frames (--detector noisy:PATH)")  # fmt: skip
     p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
     p.add_argument("--weights", help="eval, show: the detector file (<run-dir>/detector.pt)")
     p.add_argument("--frames-per-scene", type=int, default=256, help="frames sampled per scene (default: 256)")
@@ -539,6 +547,7 @@ def _detector_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--json", help="eval: write the metrics as JSON here")
     g.add_argument("--out-dir", default="docs", help="show: where the PNGs go (detector-<room>.png)")
     g.add_argument("--frames", type=int, default=3, help="show: frames per room type")
+    g.add_argument("--noise-out", help="fit-noise: where the model goes (default: noise.json beside --weights)")
     _add_world_args(p)
 
 

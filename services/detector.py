@@ -6,6 +6,7 @@ that maximises F1 on the train frames and store it in the weights file, which is
 `--detector learned:PATH` reads. eval: mAP@0.5 (per class and mean, pycocotools) and F1 at the
 detector's threshold on a split's frames (train, or the unseen test scenes), as a table and JSON.
 show: per room type, frames of a split with the ground truth beside the detections (the paper's Fig. 4).
+fit-noise: a noise model of the detector from train frames (`--detector noisy:PATH` trains against it).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 from ctxnav.perception.dataset import DetectorDataConfig, SceneFrames, load_frames, split_scene_ids
 from ctxnav.perception.learned import LearnedDetector
 from ctxnav.perception.metrics import DetectionMetrics, best_f1_threshold, detection_metrics
+from ctxnav.perception.noise import NoiseModel, fit_noise_model
 from ctxnav.perception.training import CHECKPOINT_FILE, DetectorTrainConfig, DetectorTrainer
 from ctxnav.progress import Progress
 from ctxnav.service import setup_compute
@@ -106,6 +108,17 @@ def evaluate(
         room_truth, room_found = [truth[k] for k in keep], [found[k] for k in keep]
         result["rooms"][room] = detection_metrics(room_truth, room_found, detector.threshold, min_area).to_dict()
     return overall, result
+
+
+def fit_noise(weights: str, rooms: tuple[str, ...], world: WorldConfig, count: int, out: str | Path) -> NoiseModel:
+    """A noise model of the detector, fitted on sampled frames of its train scenes, written to `out`."""
+    setup_compute()
+    detector = LearnedDetector(weights)
+    frames = load_frames(_scene_ids("train", rooms), world, count, EVAL_SEED)
+    found = frame_detections(detector, frames, "detecting on train frames")
+    model = fit_noise_model(frame_truth(frames), found, detector.threshold, (world.render.width, world.render.height))
+    model.save(out)
+    return model
 
 
 def _scene_ids(split: str, rooms: tuple[str, ...]) -> list[tuple[str, int]]:

@@ -26,6 +26,7 @@ from ctxnav.models.gcn import GraphInputs
 from ctxnav.models.policies import ModelConfig, build_model
 from ctxnav.perception.detector import Detector, GroundTruthDetector
 from ctxnav.perception.learned import LearnedDetector
+from ctxnav.perception.noise import NoiseModel, NoisyDetector
 from ctxnav.progress import Progress
 from ctxnav.world.cache import resolve_cache_dir
 from ctxnav.world.classes import ROOM_TYPES, check_room_type, get_class
@@ -35,6 +36,7 @@ from ctxnav.world.scene import Scene, WorldConfig
 from ctxnav.world.task import EpisodeSampler, TaskConfig
 
 LEARNED = "learned:"  # the prefix of a learned detector's `ExperimentConfig.detector`
+NOISY = "noisy:"  # ... and of a noise model fitted to one (ground truth made to err as it errs)
 
 
 @dataclass(frozen=True)
@@ -57,8 +59,8 @@ class ExperimentConfig:
     num_envs: int = 16  # episode slots stepped together per actor (batched inference)
     seed: int = 0  # seeds the model's initial weights, the episodes and the action sampling
     # Whose boxes the grid and class scores are built from: "gt", the renderer's (the paper's Ours (GT)),
-    # or "learned:PATH", a `ctxnav detector train` file (the paper's Ours). Success is judged on ground
-    # truth either way.
+    # "learned:PATH", a `ctxnav detector train` file (the paper's Ours), or "noisy:PATH", a noise model
+    # (`ctxnav detector fit-noise`) of one. Success is judged on ground truth either way.
     detector: str = "gt"
 
     def __post_init__(self) -> None:
@@ -71,8 +73,9 @@ class ExperimentConfig:
             raise ValueError(f"experiment.num_envs must be >= 1, got {self.num_envs}")
         if self.scene_indices is not None:
             self.splits.check_train(tuple(self.scene_indices), "experiment.scene_indices")
-        if self.detector != "gt" and not (self.detector.startswith(LEARNED) and len(self.detector) > len(LEARNED)):
-            raise ValueError(f"experiment.detector must be 'gt' or 'learned:PATH', got {self.detector!r}")
+        kind, _, path = self.detector.partition(":")
+        if self.detector != "gt" and not (kind + ":" in (LEARNED, NOISY) and path):
+            raise ValueError(f"experiment.detector must be 'gt', 'learned:PATH' or 'noisy:PATH', got {self.detector!r}")
         if self.detector != "gt" and self.model.spec.depth:
             raise ValueError(
                 f"experiment.detector: model {self.model.name!r} ranges each box's own object, which only the"
@@ -174,6 +177,14 @@ def make_detector(config: ExperimentConfig) -> Detector:
     spec = config.model.spec
     if config.detector == "gt" or not (spec.grid or spec.class_scores):
         return GroundTruthDetector()
+    if config.detector.startswith(NOISY):
+        model = NoiseModel.load(config.detector[len(NOISY) :])
+        render = config.world.render
+        if model.frame_size != (render.width, render.height):
+            raise ValueError(
+                f"experiment.detector {config.detector} was fitted on other frames than {render.width}x{render.height}"
+            )
+        return NoisyDetector(model)
     detector = LearnedDetector(config.detector[len(LEARNED) :], cache_dir=config.world.cache_dir)
     render = config.world.render
     if (detector.config.frame_width, detector.config.frame_height) != (render.width, render.height):

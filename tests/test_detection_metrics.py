@@ -147,7 +147,7 @@ def test_the_f1_matching_is_cocoevals_matching():
     truth += [gt((0, 0, 0, 4, 4), (0, 0, 0, 4, 3)), gt((1, 0, 0, 10, 5), (1, 0, 5, 10, 10))]
     found += [det((0, 0, 0, 4, 3, 0.9)), det((1, 0, 0, 10, 10, 0.9), (1, 0, 0, 10, 5, 0.8))]
     images = _checked(truth, found, 16, None)
-    _, outcomes = _matching(images, 16)
+    _, outcomes, _ = _matching(images, 16)
     coco = np.full(len(outcomes), 9)
     for e in _coco_evaluation(images, 16).evalImgs:
         for j, dt_id in enumerate([] if e is None else e["dtIds"]):

@@ -201,6 +201,11 @@ def test_the_detector_commands_train_resume_score_and_draw(tmp_path):
     drawn = ctxnav("show", "--weights", str(weights), "--frames", "2", "--out-dir", str(tmp_path))
     assert drawn.returncode == 0, drawn.stderr
     assert cv2.imread(str(tmp_path / "detector-bathroom.png")).shape == (240, 320, 3)
+    fitted = ctxnav("fit-noise", "--weights", str(weights), "--noise-out", str(tmp_path / "noise.json"))
+    assert fitted.returncode == 0 and "false detections a frame" in fitted.stdout, fitted.stderr
+    from ctxnav.perception.noise import NoiseModel
+
+    assert NoiseModel.load(tmp_path / "noise.json").frame_size == (160, 120)
     refused = ctxnav("eval", "--weights", str(tmp_path / "test.json"))
     assert refused.returncode == 2 and "cannot be read as a detector file" in refused.stderr
 
@@ -233,7 +238,7 @@ def test_a_policy_trains_and_evaluates_on_learned_detections(frames, tmp_path):
         assert "evaluating known_scenes_known_targets (done)" in out.stderr
     assert len(list((tmp_path / "cache").glob("bathroom_001-detections-*.npz"))) == 1  # reused, not recomputed
     bad = subprocess.run([*evaluate, "--detector", "yolo"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "experiment.detector must be 'gt' or 'learned:PATH'" in bad.stderr
+    assert bad.returncode == 2 and "experiment.detector must be 'gt', 'learned:PATH' or 'noisy:PATH'" in bad.stderr
 
 
 def test_the_experiment_and_the_plan_name_their_detector(tmp_path):

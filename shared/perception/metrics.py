@@ -128,7 +128,7 @@ def detection_metrics(
     ap50 = {
         int(c): float(precision[:, k].mean()) for k, c in enumerate(evaluation.params.catIds) if precision[0, k] >= 0
     }
-    scores, outcomes = _matching(images, min_area)
+    scores, outcomes, _ = _matching(images, min_area)
     kept = outcomes[scores >= score_threshold]
     tp, fp = int((kept == _TP).sum()), int((kept == _FP).sum())
     fn = counted - tp
@@ -159,7 +159,7 @@ def best_f1_threshold(ground_truth: Sequence[np.ndarray], detections: Sequence[n
     """
     images = _checked(ground_truth, detections, min_area, None)
     counted = _counted(images, min_area)
-    scores, outcomes = _matching(images, min_area)
+    scores, outcomes, _ = _matching(images, min_area)
     scores, outcomes = scores[outcomes != _IGNORED], outcomes[outcomes != _IGNORED]
     if len(scores) == 0:
         raise ValueError("no detection counts (none given, or all ignored), so no threshold to choose")
@@ -291,12 +291,14 @@ def _coco(images: list[dict], categories: list[dict], annotations: list[dict]) -
     return coco
 
 
-def _matching(images: list[_Image], min_area: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every detection's score and outcome (_TP, _FP, _IGNORED) at IoU 0.5, as COCOeval.evaluateImg decides it."""
-    scores, outcomes = [], []
+def _matching(images: list[_Image], min_area: int) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Every detection's score and outcome (_TP, _FP, _IGNORED) at IoU 0.5, as COCOeval.evaluateImg decides
+    it, and per image the ground-truth row each detection took (-1: none)."""
+    scores, outcomes, matched = [], [], []
     for im in images:
         outcome = np.full(len(im.det_score), _FP, dtype=np.int8)
         outcome[im.det_xywh[:, 2] * im.det_xywh[:, 3] < min_area] = _IGNORED  # stays so unless matched
+        took = np.full(len(im.det_score), -1, dtype=np.int64)
         for c in np.unique(im.det_class):
             dets = np.flatnonzero(im.det_class == c)
             dets = dets[np.argsort(-im.det_score[dets], kind="mergesort")]
@@ -314,7 +316,19 @@ def _matching(images: list[_Image], min_area: int) -> tuple[np.ndarray, np.ndarr
                         best = np.flatnonzero(pool & (iou == iou[pool].max()))[-1]
                         taken[best] = True
                         outcome[d] = _IGNORED if ignored[best] else _TP
+                        took[d] = gts[best]
                         break
         scores.append(im.det_score)
         outcomes.append(outcome)
-    return np.concatenate([np.zeros(0), *scores]), np.concatenate([np.zeros(0, dtype=np.int8), *outcomes])
+        matched.append(took)
+    return (
+        np.concatenate([np.zeros(0), *scores]),
+        np.concatenate([np.zeros(0, dtype=np.int8), *outcomes]),
+        matched,
+    )
+
+
+def match_detections(ground_truth: Sequence[np.ndarray], detections: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """Per image, the ground-truth row each detection matched at IoU >= 0.5 (-1: none), by the matching
+    F1 counts with (greedy by score, so cutting at a threshold keeps the matches above it)."""
+    return _matching(_checked(ground_truth, detections, 0, None), 0)[2]
