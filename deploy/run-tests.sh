@@ -3,12 +3,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# tests/test_prometheus.py runs a real Prometheus. As root with apt-get (CI: a fresh Debian machine),
-# install Debian's package when it is missing, quietly, with `apt-get update` only if the install
-# needs it. A temporary policy-rc.d (exit 101) keeps dpkg from starting the package's service.
-install_prometheus() {
+# tests/test_prometheus.py runs a real Prometheus, and tests/test_play.py and test_replay.py a real
+# Chromium (driven by Playwright, which downloads no browser of its own). As root with apt-get (CI: a
+# fresh Debian machine), install Debian's package when it is missing, quietly, with `apt-get update`
+# only if the install needs it. A temporary policy-rc.d (exit 101) keeps dpkg from starting a service.
+install_debian_package() {
     local log policy=/usr/sbin/policy-rc.d ours="" rc=0
-    local install=(apt-get install -y -qq --no-install-recommends prometheus)
+    local install=(apt-get install -y -qq --no-install-recommends "$1")
     log=$(mktemp)
     if [ ! -e "$policy" ]; then
         trap "rm -f $policy" EXIT
@@ -27,7 +28,13 @@ install_prometheus() {
 }
 if ! command -v prometheus >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "installing prometheus (Debian package) for tests/test_prometheus.py" >&2
-    install_prometheus || echo "could not install prometheus: tests/test_prometheus.py will skip (and fail under CI)" >&2
+    install_debian_package prometheus ||
+        echo "could not install prometheus: tests/test_prometheus.py will skip (and fail under CI)" >&2
+fi
+if ! command -v chromium >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "installing chromium (Debian package) for tests/test_play.py and tests/test_replay.py" >&2
+    install_debian_package chromium ||
+        echo "could not install chromium: the browser tests will skip (and fail under CI)" >&2
 fi
 
 ./deploy/setup.sh

@@ -551,6 +551,126 @@ def _detector_args(p: argparse.ArgumentParser) -> None:
     _add_world_args(p)
 
 
+def _play_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.services.web.app import WebConfig
+
+    pages = p.add_argument_group("pages")
+    add_config_flags(pages, WebConfig, names={"episodes_per_pair": "--episodes"}, file_flag=False)
+    p.add_argument(
+        "--config",
+        help="an ExperimentConfig (.json or .toml) whose evaluation episodes to play: its rooms, splits, targets and"
+        " world (default: ExperimentConfig's, the paper's)",
+    )
+    g = p.add_argument_group("report")
+    g.add_argument(
+        "--report",
+        action="store_true",
+        help="serve nothing: print the Human row of the episodes in --out-dir and write it as a reproduction result"
+        " in <reproduce-dir>/human",
+    )
+    g.add_argument("--player", help="--report: only this player's episodes")
+    g.add_argument("--reproduce-dir", default="runs/reproduce", help="the reproduction's run folder (--report)")
+    _add_world_args(p)
+
+
+def _play_experiment(args: argparse.Namespace):
+    """--config's ExperimentConfig (else the default one) with the world flags given."""
+    from ctxnav.config import load_config_file
+    from ctxnav.experiment import ExperimentConfig
+
+    base = load_config_file(ExperimentConfig, args.config) if args.config else ExperimentConfig()
+    world = path_overrides(args, WORLD_FLAGS)
+    world["cache_dir"] = resolve_cache_dir(args.cache_dir if args.cache_dir is not None else base.world.cache_dir)
+    return merge(base, {"world": world})
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """Serve the play and watch pages, or (--report) turn the episodes played into the Human row."""
+    from ctxnav.human import PlayConfig, human_report, read_records, write_human_row
+    from ctxnav.replay import EPISODES_FILE
+    from ctxnav.services.web.app import WebConfig, serve
+
+    config = config_from_flags(WebConfig, args)
+    if not args.report:
+        return serve(config, _play_experiment(args))
+    records = read_records(Path(config.out_dir) / EPISODES_FILE)
+    if args.player:
+        records = [r for r in records if r["player"] == args.player]
+    print(human_report(records))
+    if any(not r.get("aids") for r in records):
+        play = PlayConfig(episodes_per_pair=config.episodes_per_pair, seed=config.seed)
+        path = write_human_row(Path(args.reproduce_dir) / "human", records, play, " ".join(["ctxnav", *sys.argv[1:]]))
+        print(f"\nthe Human row: {path} (ctxnav reproduce --report --run-dir {args.reproduce_dir} shows it)")
+    return 0
+
+
+def _replay_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.evaluation import EvalConfig
+    from ctxnav.reproduce.results import OUTCOMES
+    from ctxnav.video import FPS
+
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--checkpoint", help="record this checkpoint's evaluation episodes (a file, or a folder: its newest)"
+    )
+    source.add_argument("--recording", help="a recording folder (--checkpoint's, or ctxnav play's --out-dir)")
+    g = p.add_argument_group("recording: the episodes of `ctxnav eval` with the same flags")
+    add_path_flags(g, EvalConfig, EVAL_FLAGS)
+    g.add_argument("--out-dir", help="the recording's folder (default: runs/replays/<checkpoint name>-v<version>)")
+    g.add_argument("--cache-dir", help="scene cache folder (default: this host's; 'none' disables it)")
+    g = p.add_argument_group("choosing an episode (--list, --video)")
+    g.add_argument("--split", help="only episodes of this split")
+    g.add_argument("--mode", choices=["done", "no_done"], help="only episodes of this done mode")
+    g.add_argument("--room", choices=ROOM_TYPES, help="only episodes in this room type")
+    g.add_argument("--outcome", choices=OUTCOMES, help="only episodes that ended so")
+    g.add_argument("--episode", type=int, default=0, help="the n-th episode that matches (default: 0, the first)")
+    g.add_argument("--list", action="store_true", help="print the matching episodes")
+    g.add_argument("--video", help="export the chosen episode as this .mp4 or .gif (one frame per step and the start)")
+    g.add_argument("--fps", type=float, default=FPS, help=f"the video's frames a second (default: {FPS})")
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Record a checkpoint's evaluation episodes, list a recording's episodes, film one."""
+    from ctxnav.context.embeddings import load_embedding
+    from ctxnav.evaluation import EvalConfig
+    from ctxnav.learning.checkpoint import CheckpointError, find_checkpoint
+    from ctxnav.replay import Recording, record_checkpoint
+    from ctxnav.video import episode_frames, write_video
+
+    cache = resolve_cache_dir(args.cache_dir)
+    folder = args.recording
+    if args.checkpoint:
+        try:
+            checkpoint = find_checkpoint(args.checkpoint)
+        except CheckpointError as e:
+            raise SystemExit(f"ctxnav replay: {e}") from None
+        eval_config = merge(EvalConfig(), path_overrides(args, EVAL_FLAGS))
+        folder = args.out_dir or f"runs/replays/{Path(args.checkpoint).stem}-v{checkpoint.version}"
+        record_checkpoint(checkpoint, str(Path(args.checkpoint).resolve()), folder, eval_config, cache)
+    recording = Recording(folder, cache)
+    wanted = {"split": args.split, "mode": args.mode, "room_type": args.room, "outcome": args.outcome}
+    matches = [
+        n for n, r in enumerate(recording.episodes) if all(v is None or r[k] == v for k, v in wanted.items())
+    ]  # fmt: skip
+    print(f"{folder}: {len(recording.episodes)} episodes, {len(matches)} matching", file=sys.stderr)
+    if args.list:
+        for n in matches:
+            r = recording.episode(n)
+            print(f"{n}\t{r['split']}\t{r['mode']}\t{r['scene']}\t{r['target']}\t{r['outcome']}\t{r['steps']}")
+    if args.video:
+        if not 0 <= args.episode < len(matches):
+            raise SystemExit(f"ctxnav replay: no episode {args.episode} among the {len(matches)} that match")
+        episode = recording.replayed(matches[args.episode])
+        cosine = load_embedding(recording.experiment.embedding).cosine
+        write_video(args.video, episode_frames(episode, cosine, recording.title(episode.record)), args.fps)
+        r = episode.record
+        print(
+            f"wrote {args.video}: episode {matches[args.episode]} ({r['scene']}, {r['target']}, {r['outcome']},"
+            f" {r['steps']} steps): {r['steps'] + 1} frames"
+        )
+    return 0
+
+
 # name: (help, flags, run). A command's flags are built only when it is the one asked for: the services'
 # flags come from their configs, whose modules import torch and zenoh, which `ctxnav classes` need not wait for.
 COMMANDS = {
@@ -580,6 +700,17 @@ COMMANDS = {
         " report (--report writes docs/results.md)",
         _reproduce_args,
         cmd_reproduce,
+    ),
+    "play": (
+        "a web page to play the evaluation episodes and one to watch recorded episodes and export videos"
+        " (--report: the Human row)",
+        _play_args,
+        cmd_play,
+    ),
+    "replay": (
+        "record a checkpoint's evaluation episodes, list them, or export one as a video",
+        _replay_args,
+        cmd_replay,
     ),
 }
 

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import time
 import urllib.request
 from pathlib import Path
 
+import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav.experiment import ExperimentConfig
@@ -13,7 +16,7 @@ from ctxnav.services.processes import free_port
 from ctxnav.world.render import RenderConfig
 from ctxnav.world.scene import WorldConfig
 
-__all__ = ["SMALL_RUN", "free_port", "scrape", "wait_for", "wait_for_training"]
+__all__ = ["SMALL_RUN", "free_port", "require_program", "scrape", "wait_for", "wait_for_training"]
 
 # A run small enough for tests: one bathroom, one target, 96x72 renders, 8 episode slots.
 SMALL_RUN = ExperimentConfig(
@@ -23,6 +26,18 @@ SMALL_RUN = ExperimentConfig(
     world=WorldConfig(render=RenderConfig(width=96, height=72)),
     num_envs=8,
 )
+
+
+def require_program(name: str, missing: str) -> str:
+    """The path of a program the test needs (Debian's prometheus, chromium): skipped where it is
+    missing, but a failure under CI, which must run every test (deploy/run-tests.sh installs them)."""
+    path = shutil.which(name)
+    if path is None:
+        reason = f"{missing} (apt-get install {name}; deploy/run-tests.sh installs it as root)"
+        if os.environ.get("CI"):
+            pytest.fail(f"{reason}: CI must run this test")
+        pytest.skip(reason)
+    return path
 
 
 def scrape(port: int) -> dict[tuple[str, tuple], float]:

@@ -12,7 +12,7 @@ LAYERS = {
     "config": 0, "storage": 0, "progress": 0,
     "world": 1, "perception": 2, "context": 3, "models": 4, "learning": 5,
     "experiment": 6, "metrics": 6, "evaluation": 7, "training": 7,
-    "wire": 8, "service": 9, "benchmarks": 9, "reproduce": 9,
+    "wire": 8, "replay": 8, "video": 8, "service": 9, "benchmarks": 9, "reproduce": 9, "human": 9,
     "services": 10,
 }  # fmt: skip
 SERVICES = ("actor", "learner", "evaluator", "router")  # the processes: none imports another

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import signal
 import socket
 import subprocess
@@ -21,7 +20,7 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav.services.launcher import ACTOR_TARGETS, EVALUATOR_METRICS, FIRST_ACTOR_METRICS, LEARNER_METRICS
-from tests.helpers import free_port
+from tests.helpers import free_port, require_program
 from tests.test_services import EXPERIMENT, metric
 
 pytestmark = pytest.mark.cluster  # not in the quick loop (pytest -m "not cluster")
@@ -32,16 +31,6 @@ FIXED_PORTS = {"learner": LEARNER_METRICS, "evaluator": EVALUATOR_METRICS, "acto
 STATIC_ACTOR_TARGETS = 8  # 9110-9117 in deploy/prometheus.yml
 # What Grafana puts in for its built-in interval variables (5 s scrapes: $__rate_interval is at least 4 of them).
 GRAFANA_INTERVALS = {"__rate_interval": "1m", "__interval": "15s", "__range": "1h"}
-
-
-def prometheus_binary() -> str:
-    path = shutil.which("prometheus")
-    if path is None:
-        reason = "no prometheus binary (apt-get install prometheus; deploy/run-tests.sh installs it as root)"
-        if os.environ.get("CI"):
-            pytest.fail(f"{reason}: CI must run this test")
-        pytest.skip(reason)
-    return path
 
 
 def port_in_use(port: int) -> bool:
@@ -160,7 +149,7 @@ def dashboard_queries() -> tuple[list[tuple[str, str, str]], list[tuple[str, str
 
 
 def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on_ctrl_c(tmp_path):
-    binary = prometheus_binary()
+    binary = require_program("prometheus", "no prometheus binary")
     busy = {name: port for name, port in FIXED_PORTS.items() if port_in_use(port)}
     assert not busy, f"fixed metrics ports already in use (another cluster running?): {busy}"
     queries, variables = dashboard_queries()
