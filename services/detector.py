@@ -103,8 +103,9 @@ def evaluate(
         "overall": overall.to_dict(),
         "rooms": {},
     }
+    scene_of_frame = _frame_scenes(frames)
     for room in rooms:
-        keep = [k for k, f in enumerate(_frame_scenes(frames)) if f.startswith(room)]
+        keep = [k for k, f in enumerate(scene_of_frame) if f.startswith(room)]
         room_truth, room_found = [truth[k] for k in keep], [found[k] for k in keep]
         result["rooms"][room] = detection_metrics(room_truth, room_found, detector.threshold, min_area).to_dict()
     return overall, result
