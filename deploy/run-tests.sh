@@ -3,8 +3,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# tests/test_prometheus.py runs a real Prometheus, and tests/test_play.py and test_replay.py a real
-# Chromium (driven by Playwright, which downloads no browser of its own). As root with apt-get (CI: a
+# tests/test_prometheus.py runs a real Prometheus, tests/test_play.py and test_replay.py a real
+# Chromium (driven by Playwright, which downloads no browser of its own), and tests/test_slurm.py a
+# real one-node Slurm (it starts munged, slurmctld and slurmd itself). As root with apt-get (CI: a
 # fresh Debian machine), install Debian's package when it is missing, quietly, with `apt-get update`
 # only if the install needs it. A temporary policy-rc.d (exit 101) keeps dpkg from starting a service.
 install_debian_package() {
@@ -35,6 +36,13 @@ if ! command -v chromium >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get 
     echo "installing chromium (Debian package) for tests/test_play.py and tests/test_replay.py" >&2
     install_debian_package chromium ||
         echo "could not install chromium: the browser tests will skip (and fail under CI)" >&2
+fi
+
+if ! { command -v sbatch && command -v slurmd && command -v munged; } >/dev/null && [ "$(id -u)" = 0 ] &&
+    command -v apt-get >/dev/null; then
+    echo "installing slurm-wlm and munge (Debian packages) for tests/test_slurm.py" >&2
+    { install_debian_package slurm-wlm && install_debian_package munge; } ||
+        echo "could not install slurm-wlm and munge: tests/test_slurm.py will skip (and fail under CI)" >&2
 fi
 
 ./deploy/setup.sh
