@@ -3,13 +3,15 @@
 Each namespace has its own interfaces, loopback and routes, so a service in one reaches another
 only over the links made here, as separate hosts on a LAN would, without leaving this machine.
 The addresses are from 198.18.0.0/15 (RFC 2544, set aside for network tests) and exist only
-inside the namespaces. Needs root and iproute2 (`ip netns`): elsewhere these tests are skipped,
-except under CI, where they must run.
+inside the namespaces. Needs root and iproute2 (`ip netns`, `tc`): elsewhere these tests are
+skipped, except under CI, where they must run.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
+import math
 import os
 import shutil
 import signal
@@ -29,6 +31,7 @@ from ctxnav.services.processes import service_command
 from tests.helpers import SMALL_RUN, free_port, wait_for, wait_for_training
 
 REPO = Path(__file__).parent.parent
+log = logging.getLogger(__name__)
 pytestmark = pytest.mark.cluster  # not in the quick loop (pytest -m "not cluster")
 CTXNAV = Path(sys.executable).parent / "ctxnav"  # the entry point next to this interpreter (.venv/bin/ctxnav)
 GET = "import sys, urllib.request; sys.stdout.write(urllib.request.urlopen(sys.argv[1], timeout=3).read().decode())"
@@ -116,6 +119,27 @@ class Hosts:
         return (
             subprocess.run(["ip", "-n", self.names[host], "route", "get", address], capture_output=True).returncode == 0
         )
+
+    def cut(self, a: str, b: str) -> None:
+        """Make the cable between a and b drop everything, silently: a blackhole qdisc on both ends
+        discards each packet as if sent, while links, addresses and routes stay up. As with a switch
+        failing between the hosts, no socket hears of it (no RST, no ICMP, no link event); Zenoh only
+        notices the keep-alives stopping."""
+        for here, there in ((a, b), (b, a)):
+            subprocess.run(
+                ["tc", "-n", self.names[here], "qdisc", "add", "dev", f"to-{there}", "root", "blackhole"],
+                check=True,
+                capture_output=True,
+            )
+
+    def mend(self, a: str, b: str) -> None:
+        """Undo `cut`."""
+        for here, there in ((a, b), (b, a)):
+            subprocess.run(
+                ["tc", "-n", self.names[here], "qdisc", "del", "dev", f"to-{there}", "root"],
+                check=True,
+                capture_output=True,
+            )
 
     def close(self) -> None:
         for p in self.procs:
@@ -276,3 +300,126 @@ def test_the_router_forwards_between_client_sessions_on_loopback(tmp_path, start
                 session.close()
     assert stop(router) == 0
     assert "listening on" in Path(router.log_path).read_text()
+
+
+def frames(hosts: Hosts, where: tuple[str, str], service: str = "learner") -> float:
+    return hosts.metric(where, "ctxnav_env_frames_total", service=service)
+
+
+def settled(hosts: Hosts, where: tuple[str, str], procs) -> float:
+    """The learner's frames once they stop growing: it has learned what it had received."""
+    seen = [frames(hosts, where)]
+
+    def still() -> bool:
+        time.sleep(1.5)
+        seen.append(frames(hosts, where))
+        return seen[-1] == seen[-2]
+
+    wait_for("the learner's frames to settle", still, procs=procs)
+    return seen[-1]
+
+
+def seconds_until_learning(hosts: Hosts, where: tuple[str, str], base: float, procs) -> float:
+    """Seconds until the learner's frames pass `base` (waits up to a minute, to measure a miss too)."""
+    start = time.monotonic()
+    wait_for("the learner to learn again", lambda: frames(hosts, where) > base, timeout=60, procs=procs)
+    return time.monotonic() - start
+
+
+def test_an_actor_host_cut_off_for_30_s_carries_on_and_rejoins(hosts):
+    """Issue 13: the link between an actor host and the learner host goes silent for 30 s (`cut`:
+    the hard case, where nothing tells either side). The learner keeps learning from the actor on its
+    own host meanwhile, the cut-off actor keeps acting, and within 10 s of the link coming back the
+    learner learns from it again, though its weights are by then hundreds of versions old.
+
+    The near actor stops before the link comes back, so every frame learned after is the far one's."""
+    hosts.host("a")
+    hosts.host("b")
+    hosts.cable("a", "198.18.0.1", "b", "198.18.0.2")
+    endpoint = "tcp/198.18.0.1:7447"
+    learner = LearnerServiceConfig(run="exp1", listen=(endpoint,), checkpoint_dir=str(hosts.tmp / "checkpoints"))
+    learner = hosts.run("a", *service_command("learner", learner, hosts.tmp, experiment=SMALL_RUN))
+
+    def actor(host: str, actor_id: str, port: int) -> subprocess.Popen:
+        config = ActorServiceConfig(run="exp1", connect=(endpoint,), actor_id=actor_id, metrics_port=port)
+        return hosts.run(host, *service_command("actor", config, hosts.tmp, name=actor_id))
+
+    near, far = actor("a", "near", 9111), actor("b", "far", 9110)
+    learner_at, near_at, far_at = (
+        ("a", "http://127.0.0.1:9100/metrics"),
+        ("a", "http://127.0.0.1:9111/metrics"),
+        ("b", "http://127.0.0.1:9110/metrics"),
+    )
+    wait_for_training(hosts.metric, learner_at, [near_at, far_at], [learner, near, far])
+    far_acted = frames(hosts, far_at, "actor")
+    far_version = hosts.metric(far_at, "ctxnav_weights_version", service="actor")
+
+    hosts.cut("a", "b")
+    cut_at = time.monotonic()
+    learned = [(cut_at, frames(hosts, learner_at))]  # (time, frames) while the near actor runs
+    while time.monotonic() - cut_at < 20:
+        time.sleep(1.0)
+        learned.append((time.monotonic(), frames(hosts, learner_at)))
+    assert stop(near) == 0
+    base = settled(hosts, learner_at, [learner, far])
+    time.sleep(max(0.0, cut_at + 30 - time.monotonic()))
+    assert frames(hosts, far_at, "actor") > far_acted, "the cut-off actor stopped acting"
+    hosts.mend("a", "b")
+    cut = time.monotonic() - cut_at
+    delay = seconds_until_learning(hosts, learner_at, base, [learner, far])
+
+    values = [f for _, f in learned]
+    assert not any(math.isnan(f) for f in values), f"the learner's /metrics stopped answering: {values}"
+    grew = [cut_at] + [t for (t, f), (_, before) in zip(learned[1:], learned) if f > before] + [learned[-1][0]]
+    stall = max(b - a for a, b in zip(grew, grew[1:]))
+    # A weights broadcast (BLOCK) to the silent host waits up to Zenoh's wait_before_close, 5 s.
+    assert stall < 10, f"the learner learned nothing for {stall:.1f} s of the cut: {values}"
+    log.info(
+        "link cut for %.1f s: learning stalled %.1f s at most; learned from the far actor %.1f s after",
+        cut,
+        stall,
+        delay,
+    )
+    assert delay <= 10, f"learning from the cut-off actor resumed {delay:.1f} s after the link came back"
+    wait_for(
+        "the far actor on weights of after the cut",
+        lambda: hosts.metric(far_at, "ctxnav_weights_version", service="actor") > far_version,
+        procs=[learner, far],
+    )
+    for proc in (far, learner):
+        assert stop(proc) == 0, Path(proc.log_path).read_text()[-3000:]
+
+
+def test_training_resumes_after_a_router_restart(hosts):
+    """Issue 13: in the router topology, the router is killed (SIGKILL) and started again on the same
+    endpoint 10 s later; the client-mode learner and actor carry on (same processes), and training
+    resumes within 10 s of the router being back."""
+    for name in ("learner", "router", "actor"):
+        hosts.host(name)
+    hosts.cable("learner", "198.18.1.2", "router", "198.18.1.1")
+    hosts.cable("actor", "198.18.2.2", "router", "198.18.2.1")
+    client = str(REPO / "deploy" / "zenoh" / "client.json5")
+    router_argv = (str(CTXNAV), "router", "--zenoh-config", str(REPO / "deploy" / "zenoh" / "router.json5"))
+    router = hosts.run("router", *router_argv)
+    learner = LearnerServiceConfig(
+        run="exp1", zenoh_config=client, connect=("tcp/198.18.1.1:7447",), checkpoint_dir=str(hosts.tmp / "checkpoints")
+    )
+    learner = hosts.run("learner", *service_command("learner", learner, hosts.tmp, experiment=SMALL_RUN))
+    actor = ActorServiceConfig(run="exp1", zenoh_config=client, connect=("tcp/198.18.2.1:7447",), metrics_port=9110)
+    actor = hosts.run("actor", *service_command("actor", actor, hosts.tmp))
+    learner_at, actor_at = ("learner", "http://127.0.0.1:9100/metrics"), ("actor", "http://127.0.0.1:9110/metrics")
+    wait_for_training(hosts.metric, learner_at, [actor_at], [router, learner, actor])
+
+    router.kill()
+    router.wait(timeout=20)
+    killed = time.monotonic()
+    base = settled(hosts, learner_at, [learner, actor])
+    time.sleep(max(0.0, killed + 10 - time.monotonic()))
+    router = hosts.run("router", *router_argv)
+    wait_for("the router to listen again", lambda: hosts.reaches("actor", "198.18.2.1", 7447), procs=[router])
+    delay = seconds_until_learning(hosts, learner_at, base, [router, learner, actor])
+    log.info("router back: learning again %.1f s after", delay)
+    assert delay <= 10, f"training resumed {delay:.1f} s after the router came back"
+    assert learner.poll() is None and actor.poll() is None  # carried on: neither was restarted
+    for proc in (actor, learner, router):
+        assert stop(proc) == 0, Path(proc.log_path).read_text()[-3000:]

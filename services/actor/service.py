@@ -4,9 +4,9 @@ On start it fetches the run config and the latest weights from the learner by qu
 with backoff while there is none), declares a liveliness token, builds its acting agent on the
 train scenes and runs K episode slots with batched inference, publishing each rollout (with its
 behaviour log-probabilities, the policy version used and the episodes it finished). New weights
-from the broadcast are swapped in between rollouts. Without a learner it keeps acting on the
-weights it has, and picks up again when one returns. SIGTERM/SIGINT: finish the rollout, close,
-exit 0.
+from the broadcast are swapped in between rollouts. Without a learner (a cut link, a router or
+learner restart) it keeps acting on the weights it has; when the learner is back, it fetches its
+weights again, as on joining, and picks up. SIGTERM/SIGINT: finish the rollout, close, exit 0.
 """
 
 from __future__ import annotations
@@ -56,9 +56,8 @@ class ActorService(Follower):
         self.actor_id = wire.check_name("actor id", config.resolved_id())
         self.version = -1
 
-    def _swap_weights(self, model: torch.nn.Module) -> None:
-        """The newest broadcast weights into `model`, unless they are the ones it has or do not fit."""
-        message = self.take_weights()
+    def _swap_weights(self, model: torch.nn.Module, message: wire.WeightsMessage | None) -> None:
+        """`message`'s weights into `model`, unless they are the ones it has or do not fit."""
         if message is None or message.version == self.version:
             return
         try:
@@ -74,6 +73,15 @@ class ActorService(Follower):
             )
         self.version = message.version
         self.metrics.weights_version.set(message.version)
+
+    def _fetch_weights(self, session: zenoh.Session) -> wire.WeightsMessage | None:
+        """The learner's current weights by query, as when joining; None if it does not answer."""
+        payload = wire.fetch(session, self.keys.weights_query, self.config.query_timeout)
+        try:
+            return None if payload is None else wire.decode_weight_arrays(payload)
+        except wire.WireError as e:
+            self.drops.drop(wire.WEIGHTS, e)
+            return None
 
     def describe(self, session: zenoh.Session) -> str:
         cfg = self.config
@@ -94,8 +102,22 @@ class ActorService(Follower):
         deadline, meter, frames = self.deadline(), RateMeter(), 0
         pool, loads, logged = agent.pool, agent.pool.loads, time.monotonic()
         self.metrics.scene_loads.inc(loads)
+        # Whether the learner's rollout subscriber went out of reach (a cut link, a router restart,
+        # a learner restart). When it is back, the weights are fetched as on joining: the learner
+        # broadcasts only after updates, and it makes none from rollouts more than max_policy_lag
+        # versions behind, so an actor back from a long cut could wait for a broadcast for ever.
+        lost = False
         while self.keep_going(deadline):
-            self._swap_weights(agent.model)
+            self._swap_weights(agent.model, self.take_weights())
+            if not publisher.matching_status.matching:
+                if not lost:
+                    self.log.info("the learner is out of reach: acting on weights version %d", self.version)
+                lost = True
+            elif lost:
+                self.log.info("the learner is back: fetching its weights")
+                fetched = self._fetch_weights(session)
+                self._swap_weights(agent.model, fetched)
+                lost = fetched is None  # unanswered: asked again after the next rollout
             rollout, finished = agent.collector.collect(self.version)
             publisher.put(wire.encode_rollout(self.actor_id, rollout, finished))
             frames += rollout.frames
