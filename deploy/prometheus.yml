@@ -5,6 +5,7 @@
 # As written it scrapes a local cluster, everything on this host and on 127.0.0.1 (the services'
 # default metrics address):
 #   learner    127.0.0.1:9100   (ctxnav learner --metrics-port, default 9100)
+#   launcher   127.0.0.1:9101   (`ctxnav cluster`'s own: the restarts of its children, 1 above the learner's)
 #   evaluator  127.0.0.1:9102   (ctxnav evaluator --metrics-port, default 9102)
 #   actors     127.0.0.1:9110-9117, actor i on 9110+i (the local cluster launcher and
 #              deploy/remote-actors.sh start actors with --metrics-port 9110+i), plus every actor
@@ -38,6 +39,12 @@ scrape_configs:
   - job_name: ctxnav-learner
     static_configs:
       - targets: ["127.0.0.1:9100"]
+        labels:
+          host: local
+
+  - job_name: ctxnav-launcher
+    static_configs:
+      - targets: ["127.0.0.1:9101"]
         labels:
           host: local
 

@@ -193,13 +193,16 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from ctxnav.benchmarks import detector, learning, pool, states, world
-    from ctxnav.services import startup, throughput
+    from ctxnav.services import soak, startup, throughput
     from ctxnav.storage import write_json
 
     suites = {"world": world, "states": states, "pool": pool, "learning": learning, "detector": detector}
-    suites |= {"throughput": throughput, "startup": startup}
+    suites |= {"throughput": throughput, "startup": startup, "soak": soak}
     suite = suites[args.suite]
-    result = suite.run(quick=args.quick, **({"model": args.model} if args.suite == "throughput" else {}))
+    options = {"model": args.model} if args.suite in ("throughput", "soak") else {}
+    if args.suite == "soak":
+        options["config"] = config_from_flags(soak.SoakConfig, args)
+    result = suite.run(quick=args.quick, **options)
     print(suite.table(result))
     if args.json:
         write_json(args.json, result)
@@ -440,17 +443,21 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "suite",
-        choices=["world", "states", "pool", "learning", "throughput", "startup", "detector"],
+        choices=["world", "states", "pool", "learning", "throughput", "startup", "detector", "soak"],
         help="world: scenes, renders, steps, cache; states: the box pass's cost and its agreement with 400x300"
         " renders; pool: an actor's memory rotating through 1,000 scenes per room type;"
         " learning: context grid, policy inference, learner updates; startup: the main command on an"
         " empty cache, seconds to the first learned frames;"
         " throughput: the learner and actors as processes; detector: the learned detector's inference,"
-        " training step and scene labelling times",
+        " training step and scene labelling times; soak: the cluster under scheduled kill -9s against an"
+        " undisturbed run (throughput retained, updates lost per learner kill, versions monotonic)",
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
-    p.add_argument("--model", default="ours_grid", help="throughput only: the policy the cluster runs")
+    p.add_argument("--model", default="ours_grid", help="throughput and soak: the policy the cluster runs")
     p.add_argument("--json", help="write the results as JSON here")
+    from ctxnav.services.soak import SoakConfig
+
+    add_config_flags(p.add_argument_group("soak only"), SoakConfig, file_flag=False)
 
 
 def _train_args(p: argparse.ArgumentParser) -> None:

@@ -8,8 +8,11 @@ starts the learner (the rendezvous peer on 127.0.0.1), the actors and the evalua
 from their config objects (`ctxnav.services.processes`), all Zenoh peers
 over loopback with multicast scouting off. It lists the actors for Prometheus (a targets file in
 the run dir), prints where the metrics and reports are, shows a status line scraped from the
-learner's /metrics, and on Ctrl-C (or SIGTERM, or the learner finishing its frame budget) stops
-everything cleanly.
+learner's /metrics (the run's frames, so a resumed run's progress and ETA are the run's), restarts
+any child that dies (`ctxnav.services.supervisor`: backoff, a cap per window, counted on its own
+/metrics as ctxnav_restarts_total), and on Ctrl-C (or SIGTERM, or the learner finishing its frame
+budget) stops everything cleanly. A child restarted too often stops the cluster with its last log
+lines and exit status 1.
 """
 
 from __future__ import annotations
@@ -25,23 +28,27 @@ from pathlib import Path
 
 from ctxnav.config import to_dict
 from ctxnav.experiment import ExperimentConfig
+from ctxnav.metrics import LauncherMetrics, serve_registry
 from ctxnav.service import Deadline
 from ctxnav.services.actor.service import ActorServiceConfig
 from ctxnav.services.evaluator.service import EvaluatorServiceConfig
 from ctxnav.services.learner.service import LearnerServiceConfig
 from ctxnav.services.processes import ServiceProcess, scrape, start_service
+from ctxnav.services.supervisor import RestartPolicy, Stop, Supervisor
 from ctxnav.storage import write_image, write_json
 from ctxnav.world.preview import scene_preview
 from ctxnav.world.scene import Scene
 
-LEARNER_METRICS, EVALUATOR_METRICS, FIRST_ACTOR_METRICS = 9100, 9102, 9110  # as deploy/prometheus.yml scrapes
-EVALUATOR_OFFSET, FIRST_ACTOR_OFFSET = EVALUATOR_METRICS - LEARNER_METRICS, FIRST_ACTOR_METRICS - LEARNER_METRICS
+LEARNER_METRICS, LAUNCHER_METRICS, EVALUATOR_METRICS, FIRST_ACTOR_METRICS = 9100, 9101, 9102, 9110  # as
+# deploy/prometheus.yml scrapes
+LAUNCHER_OFFSET, EVALUATOR_OFFSET = LAUNCHER_METRICS - LEARNER_METRICS, EVALUATOR_METRICS - LEARNER_METRICS
+FIRST_ACTOR_OFFSET = FIRST_ACTOR_METRICS - LEARNER_METRICS
 ACTOR_TARGETS = "prometheus-actors.json"  # in the run dir; deploy/prometheus.yml reads runs/local/'s (file_sd_configs)
 PREVIEWS_PER_ROOM = 2  # train scenes per room type previewed before the services start (about 0.3 s each)
 
 
 @dataclass(frozen=True)
-class ClusterConfig:
+class ClusterConfig(RestartPolicy):
     run: str = "local"  # run name (key expressions under ctxnav/<run>/)
     run_dir: str = "runs/local"  # checkpoints, logs, evaluation reports, previews, the services' configs
     actors: int | None = None  # actor processes (None: one per CPU beyond the first, the learner's)
@@ -50,8 +57,9 @@ class ClusterConfig:
     validation: bool = False  # the evaluator also runs the validation scenes and keeps eval/best.pt
     max_seconds: float | None = None  # stop the cluster after this long (None: at the frame budget, or Ctrl-C)
     status_seconds: float = 10.0  # seconds between status lines
-    metrics_port: int = LEARNER_METRICS  # the learner's /metrics; the evaluator's is 2 above, the actors' from 10
-    # above (the defaults are what deploy/prometheus.yml scrapes; move them to run two clusters on one host)
+    metrics_port: int = LEARNER_METRICS  # the learner's /metrics; the launcher's is 1 above, the evaluator's 2, the
+    # actors' from 10 above (the defaults are what deploy/prometheus.yml scrapes; move them to run two clusters on
+    # one host)
 
 
 def write_actor_targets(path: Path, ports: list[int]) -> None:
@@ -110,9 +118,18 @@ def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, 
     }
 
 
+def actor_count(requested: int | None, cpus: int | None = None) -> int:
+    """The actors to start: `requested`, or one per CPU beyond the learner's; more than CPUs warns."""
+    cpus = cpus or os.cpu_count() or 2
+    actors = requested if requested is not None else max(1, cpus - 1)
+    if actors > cpus:
+        print(f"warning: {actors} actors on {cpus} CPUs: they will take turns, not act faster", file=sys.stderr)
+    return actors
+
+
 def status_line(metrics: dict[str, float], budget: int) -> str:
     """The cluster's periodic status line, from a scrape of the learner's /metrics."""
-    frames = metrics.get("ctxnav_env_frames_total", 0.0)
+    frames = metrics.get("ctxnav_run_frames", 0.0)
     fps = metrics.get("ctxnav_frames_per_second", 0.0)
     eta = f"{(budget - frames) / fps:.0f}s" if fps > 0 else "?"
     return (
@@ -125,30 +142,55 @@ def status_line(metrics: dict[str, float], budget: int) -> str:
 def run_cluster(
     experiment: ExperimentConfig, config: ClusterConfig, status: Callable[[dict[str, float]], str] | None = None
 ) -> int:
-    """Start the cluster and watch it until Ctrl-C, SIGTERM, the deadline or the learner's end.
-    `status` makes the status line from the learner's metrics (default: `status_line`)."""
+    """Start the cluster and watch it until Ctrl-C, SIGTERM, the deadline or the learner's end (exit
+    status 0), or a child restarted too often (1). `status` makes the status line from the learner's
+    metrics (default: `status_line`)."""
     run_dir = Path(config.run_dir)
     logs = run_dir / "logs"
     print(f"{len(experiment.scene_ids())} train scenes; actors observe them as they first need them", file=sys.stderr)
     write_previews(experiment, run_dir)
     experiment_file = write_json(run_dir / "experiment.json", to_dict(experiment))
     endpoint = f"tcp/127.0.0.1:{config.zenoh_port}"
-    actors = config.actors if config.actors is not None else max(1, (os.cpu_count() or 2) - 1)
-    procs: dict[str, ServiceProcess] = {}
+    actors = actor_count(config.actors)
+    configs = service_configs(config, actors)
+    metrics = LauncherMetrics()
+    for service, _ in configs.values():
+        metrics.restarts.labels(service)  # at 0 from the start, so that dashboards show a series
+    launcher_port = config.metrics_port + LAUNCHER_OFFSET
+    try:
+        server = serve_registry(metrics.registry, launcher_port)
+    except OSError as e:
+        message = f"the launcher's /metrics port {launcher_port} is taken ({e}); --metrics-port moves them all"
+        raise SystemExit(message) from e
+
+    def start(name: str, restart: bool) -> ServiceProcess:
+        service, service_config = configs[name]
+        return start_service(
+            service,
+            service_config,
+            run_dir / "services",
+            name=name,
+            experiment=experiment_file if service == "learner" else None,
+            log_path=logs / f"{name}.log",
+            new_session=True,
+            nice=10 if service == "evaluator" else 0,  # acting and learning come first on a busy machine
+            append=restart,
+        )
+
+    supervisor = Supervisor(
+        {name: service for name, (service, _) in configs.items()},
+        start,
+        policy=config,
+        final=lambda name, code: name == "learner" and code == 0,  # the learner ends at its frame budget
+        restarted=lambda service: metrics.restarts.labels(service).inc(),
+    )
     stopping = []
     previous = signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    # Ctrl-C even where SIGINT came in ignored (a background job of a non-interactive shell), where Python
+    # would leave it ignored and the cluster could only be stopped with SIGTERM
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        for name, (service, service_config) in service_configs(config, actors).items():
-            procs[name] = start_service(
-                service,
-                service_config,
-                run_dir / "services",
-                name=name,
-                experiment=experiment_file if service == "learner" else None,
-                log_path=logs / f"{name}.log",
-                new_session=True,
-                nice=10 if service == "evaluator" else 0,  # acting and learning come first on a busy machine
-            )
+        supervisor.start_all()
         targets = run_dir / ACTOR_TARGETS
         first_actor = config.metrics_port + FIRST_ACTOR_OFFSET
         write_actor_targets(targets, [first_actor + i for i in range(actors)])
@@ -156,33 +198,38 @@ def run_cluster(
             f"run {config.run!r}: learner on {endpoint}, {actors} actor(s), evaluator; logs in {logs}/\n"
             f"  metrics: learner http://127.0.0.1:{config.metrics_port}/metrics, evaluator"
             f" http://127.0.0.1:{config.metrics_port + EVALUATOR_OFFSET}/metrics, actors from port {first_actor}"
-            f" (Prometheus targets in {targets})\n"
+            f" (Prometheus targets in {targets}), this launcher's restarts http://127.0.0.1:{launcher_port}/metrics\n"
             f"  reports: {run_dir / 'eval'}/table.md, history.png and results.jsonl;"
             f" checkpoints in {run_dir / 'checkpoints'}\n"
             f"  Prometheus: prometheus --config.file=deploy/prometheus.yml; Ctrl-C stops everything",
             file=sys.stderr,
         )
         budget = experiment.learner.total_frames
-        _watch(procs, status or (lambda m: status_line(m, budget)), config, stopping)
+        stop = _watch(supervisor, status or (lambda m: status_line(m, budget)), config, stopping)
     except KeyboardInterrupt:
         print("\nstopping the cluster", file=sys.stderr)
+        stop = None
     finally:
-        _stop(procs)
+        _stop(supervisor.children)
         signal.signal(signal.SIGTERM, previous)
-    return 0
+        signal.signal(signal.SIGINT, previous_int)
+        server.shutdown()
+        server.server_close()
+    if stop is not None:
+        print(f"{stop.reason}; stopping the cluster", file=sys.stderr)
+    return 0 if stop is None or stop.ok else 1
 
 
 def _watch(
-    procs: dict[str, ServiceProcess], status: Callable[[dict[str, float]], str], config: ClusterConfig, stopping: list
-) -> None:
+    supervisor: Supervisor, status: Callable[[dict[str, float]], str], config: ClusterConfig, stopping: list
+) -> Stop | None:
+    """Restart dead children and show the status until a stop (None: SIGTERM or the deadline)."""
     deadline = Deadline(config.max_seconds)
     last = 0.0
-    while not stopping:
-        if procs["learner"].poll() is not None:
-            print(f"the learner exited ({procs['learner'].returncode}); stopping the cluster", file=sys.stderr)
-            return
-        if deadline.passed():
-            return
+    while not stopping and not deadline.passed():
+        stop = supervisor.check()
+        if stop is not None:
+            return stop
         now = time.monotonic()
         if now - last >= config.status_seconds:
             last = now
@@ -192,9 +239,11 @@ def _watch(
                 m = {}
             print(status(m), file=sys.stderr, flush=True)
         time.sleep(0.5)
+    return None
 
 
-def _stop(procs: dict[str, ServiceProcess]) -> None:
+def _stop(children: dict) -> None:
+    procs = {name: child.process for name, child in children.items()}
     for p in procs.values():
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)

@@ -69,7 +69,8 @@ def _child_setup(nice: int) -> Callable[[], None]:
 
 class ServiceProcess(subprocess.Popen):
     """A started service: a `subprocess.Popen` that knows its name and where its log is. It gets
-    SIGTERM if the process that started it dies (Linux)."""
+    SIGTERM if the process that started it dies (Linux). `append`: add to the log (a restarted
+    child), rather than start it afresh."""
 
     def __init__(
         self,
@@ -79,11 +80,12 @@ class ServiceProcess(subprocess.Popen):
         env: Mapping[str, str] | None = None,
         new_session: bool = False,
         nice: int = 0,
+        append: bool = False,
     ) -> None:
         self.name = name
         self.log_path = Path(log_path)
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.log_path, "w") as log:  # the child keeps its own copy of the descriptor
+        with open(self.log_path, "a" if append else "w") as log:  # the child keeps its own copy of the descriptor
             super().__init__(
                 list(command),
                 stdout=log,
@@ -106,7 +108,7 @@ def start_service(
 ) -> ServiceProcess:
     """Start `service` with `config` (see `service_command`), its output in `log_path` (default
     `<folder>/<name>.log`). `prefix` goes before the command (e.g. `ip netns exec host-b`);
-    `options` are ServiceProcess's (env, new_session, nice)."""
+    `options` are ServiceProcess's (env, new_session, nice, append)."""
     name = name or service
     command = [*prefix, *service_command(service, config, folder, name, experiment)]
     return ServiceProcess(name, command, log_path or Path(folder) / f"{name}.log", **options)
@@ -121,5 +123,29 @@ def free_port() -> int:
 
 def scrape(port: int, address: str = "127.0.0.1") -> dict[str, float]:
     """A service's /metrics as {sample name: value} (of a labelled family, the last sample's)."""
-    text = urllib.request.urlopen(f"http://{address}:{port}/metrics", timeout=2).read().decode()
-    return {s.name: s.value for family in text_string_to_metric_families(text) for s in family.samples}
+    return {name: value for (name, _), value in scrape_samples(port, address).items()}
+
+
+def scrape_samples(port: int, address: str = "127.0.0.1", timeout: float = 2.0) -> dict[tuple[str, tuple], float]:
+    """A service's /metrics as {(sample name, sorted (label, value) pairs): value}."""
+    text = urllib.request.urlopen(f"http://{address}:{port}/metrics", timeout=timeout).read().decode()
+    return {
+        (s.name, tuple(sorted(s.labels.items()))): s.value
+        for family in text_string_to_metric_families(text)
+        for s in family.samples
+    }
+
+
+def child_services(pid: int) -> dict[int, str]:
+    """The service processes that `pid` started, {pid: name} (the name of the config file each was
+    started with, e.g. "actor-0"), from /proc (Linux): what a test or the soak benchmark kills."""
+    found = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            argv = (stat.parent / "cmdline").read_bytes().decode().split("\0")
+        except (OSError, IndexError, UnicodeDecodeError):
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z" and "--service-config" in argv:
+            found[int(stat.parent.name)] = Path(argv[argv.index("--service-config") + 1]).stem
+    return found

@@ -152,7 +152,7 @@ class PlanRunner:
               file=sys.stderr)  # fmt: skip
 
         def status(metrics: dict[str, float]) -> str:
-            frames = resumed + metrics.get("ctxnav_env_frames_total", 0.0)  # the learner counts from its start
+            frames = metrics.get("ctxnav_run_frames", resumed)  # the run's, over learner restarts
             fps = metrics.get("ctxnav_frames_per_second", 0.0)
             cell_eta = f"{(budget - frames) / fps:.0f}s" if fps > 0 else "?"
             plan_eta = f"{(budget - frames + later) / fps:.0f}s" if fps > 0 else "?"
@@ -173,7 +173,8 @@ class PlanRunner:
         _wait_port_free(cfg.zenoh_port, PORT_WAIT_SECONDS)
         start = time.monotonic()
         try:
-            run_cluster(cell.experiment, cluster, status)
+            if run_cluster(cell.experiment, cluster, status) != 0:
+                raise SystemExit(f"reproduce: cell {cell.name} stopped on a child that kept dying (its log is above)")
         finally:
             spent = _train_seconds(folder) + time.monotonic() - start
             write_json(folder / TRAIN_FILE, {"seconds": spent})

@@ -23,14 +23,21 @@ the metrics it owns: an actor's page has no learner losses on it as zeros.
 | ctxnav_learning_rate | gauge | | learner |
 | ctxnav_policy_lag | histogram | | learner (versions behind) |
 | ctxnav_actors_alive | gauge | | learner |
+| ctxnav_run_frames | gauge | | learner (frames the run learned from, over restarts: checkpointed) |
+| ctxnav_run_updates | gauge | | learner (updates the run applied, over restarts) |
+| ctxnav_resumed_updates | gauge | | learner (the updates of the checkpoint it resumed from; 0: fresh) |
+| ctxnav_checkpoints_total | counter | result | learner (written, failed) |
+| ctxnav_checkpoint_seconds | histogram | | learner (writing one checkpoint) |
 | ctxnav_run_evaluation | gauge | measure, split, room_type, done_signal | learner (the evaluator's latest report) |
 | ctxnav_run_evaluated_version | gauge | | learner (the weights version of that report) |
 | ctxnav_eval_<measure> | gauge | split, room_type, done_signal | evaluator (one per registered measure) |
+| ctxnav_restarts_total | counter | service | cluster launcher (children restarted, by kind) |
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from wsgiref.simple_server import WSGIServer
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
 
@@ -59,8 +66,13 @@ class ServiceMetrics:
 
     def serve(self, port: int, address: str = "127.0.0.1") -> int:
         """Serve /metrics on address:port (port 0: any free port); returns the port."""
-        server, _ = start_http_server(port, addr=address, registry=self.registry)
-        return server.server_port
+        return serve_registry(self.registry, port, address).server_port
+
+
+def serve_registry(registry: CollectorRegistry, port: int, address: str = "127.0.0.1") -> WSGIServer:
+    """/metrics of `registry` on address:port, from a daemon thread; `shutdown()` the server to stop it."""
+    server, _ = start_http_server(port, addr=address, registry=registry)
+    return server
 
 
 class _FramesMetrics(ServiceMetrics):
@@ -115,6 +127,22 @@ class LearnerMetrics(_FramesMetrics):
             "ctxnav_policy_lag", "Versions between acting and learning", registry=r, buckets=(0, 1, 2, 4, 8, 16, 32, 64)
         )
         self.actors_alive = Gauge("ctxnav_actors_alive", "Actors with a liveliness token", registry=r)
+        # The run's progress, not the process's: a resumed learner starts these at its checkpoint's figures
+        # (ctxnav_env_frames_total, a counter, starts again at 0 as Prometheus counters do).
+        self.run_frames = Gauge("ctxnav_run_frames", "Frames the run has learned from, over restarts", registry=r)
+        self.run_updates = Gauge("ctxnav_run_updates", "Updates the run has applied, over restarts", registry=r)
+        self.resumed_updates = Gauge(
+            "ctxnav_resumed_updates", "Updates of the checkpoint the learner resumed from (0: fresh)", registry=r
+        )
+        self.checkpoints = Counter("ctxnav_checkpoints", "Checkpoint saves by result", ["result"], registry=r)
+        for result in ("written", "failed"):
+            self.checkpoints.labels(result)  # at 0 from the start, so that a failure shows as a change
+        self.checkpoint_seconds = Histogram(
+            "ctxnav_checkpoint_seconds",
+            "Time to write one checkpoint",
+            registry=r,
+            buckets=(0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0),
+        )
         self.run_evaluation = Gauge(
             "ctxnav_run_evaluation",
             "The run's quality as the evaluator last reported it, by measure",
@@ -130,6 +158,16 @@ class LearnerMetrics(_FramesMetrics):
         self.run_evaluated_version.set(version)
         for name, done, room, value in evaluation_values(split, modes):
             self.run_evaluation.labels(name, split, room, done).set(value)
+
+
+class LauncherMetrics:
+    """The cluster launcher's own /metrics: how often it restarted its children."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        self.restarts = Counter(
+            "ctxnav_restarts", "Children the cluster launcher restarted, by kind", ["service"], registry=self.registry
+        )
 
 
 class EvaluatorMetrics(ServiceMetrics):

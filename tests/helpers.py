@@ -5,14 +5,12 @@ from __future__ import annotations
 import os
 import shutil
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
-from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav.experiment import ExperimentConfig
-from ctxnav.services.processes import free_port
+from ctxnav.services.processes import free_port, scrape_samples
 from ctxnav.world.render import RenderConfig
 from ctxnav.world.scene import WorldConfig
 
@@ -42,12 +40,7 @@ def require_program(name: str, missing: str) -> str:
 
 def scrape(port: int) -> dict[tuple[str, tuple], float]:
     """A /metrics page on 127.0.0.1 as {(sample name, sorted labels): value}."""
-    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
-    return {
-        (s.name, tuple(sorted(s.labels.items()))): s.value
-        for family in text_string_to_metric_families(text)
-        for s in family.samples
-    }
+    return scrape_samples(port, timeout=5)
 
 
 def wait_for(what: str, condition, timeout: float = 90.0, procs=()) -> None:

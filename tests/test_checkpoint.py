@@ -3,6 +3,8 @@ weights, and what the learner's resume and `ctxnav eval` read; anything else is 
 
 from __future__ import annotations
 
+import os
+import subprocess
 from dataclasses import replace
 
 import pytest
@@ -93,3 +95,55 @@ def test_a_folder_keeps_the_newest_and_writes_atomically(tmp_path):
         folder.save(Checkpoint({}, {"w": torch.full((2,), float(version))}, version, 10 * version))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint-0000000007.pt", "checkpoint-0000000009.pt"]
     assert folder.latest()[0].version == 9
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1.6 MB tmpfs: room for one checkpoint of the small run's model (1.1 MB) but not for a second
+    beside it. Needs root (mount); elsewhere skipped, except under CI, which must run it."""
+    folder = tmp_path / "disk"
+    folder.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1600k", "tmpfs", str(folder)], capture_output=True)
+    if mounted.returncode != 0:
+        reason = f"cannot mount a tmpfs ({mounted.stderr.decode().strip() or 'not root?'})"
+        if os.environ.get("CI"):
+            pytest.fail(f"{reason}: CI must run this test")
+        pytest.skip(reason)
+    yield folder
+    subprocess.run(["umount", str(folder)], check=True)
+
+
+def test_a_checkpoint_on_a_full_or_read_only_disk_fails_loudly_and_training_goes_on(small_disk, caplog):
+    service = LearnerService(SMALL_RUN, LearnerServiceConfig(checkpoint_dir=str(small_disk)))
+    failed = lambda: service.metrics.registry.get_sample_value("ctxnav_checkpoints_total", {"result": "failed"})  # noqa: E731
+    service.checkpoint()
+    first = sorted(small_disk.glob("checkpoint-*.pt"))
+    assert len(first) == 1 and not failed()
+    good = first[0].read_bytes()
+
+    service.learner.version += 1  # a newer checkpoint, which does not fit beside the first
+    service.checkpoint()
+    assert failed() == 1 and "FAILED" in caplog.text and "No space left" in caplog.text
+    assert sorted(small_disk.glob("*")) == first and first[0].read_bytes() == good  # intact, no half file left
+    assert read_checkpoint(first[0]).version == 0
+
+    subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
+    service.checkpoint()
+    service.learner.version = 2_000  # past the lease: writing the next one fails as well, and is counted
+    service._encode_weights()
+    assert failed() == 3 and "Read-only file system" in caplog.text
+    assert first[0].read_bytes() == good and service.checkpoints.latest(resumable=True)[0].version == 0
+
+
+def test_a_resumed_learner_numbers_its_weights_above_every_version_leased_before(tmp_path):
+    """A kill -9 loses the updates since the last checkpoint, but not the versions' order: actors that
+    saw versions past the checkpoint get higher ones from the resumed learner, never lower."""
+    config = LearnerServiceConfig(checkpoint_dir=str(tmp_path))
+    first = LearnerService(SMALL_RUN, config)
+    first._encode_weights()  # version 0 goes out under a lease of the next block
+    first.checkpoint()
+    first.learner.version = 700  # broadcast, never checkpointed: then kill -9
+    first._encode_weights()
+    resumed = LearnerService(SMALL_RUN, config)
+    assert resumed.learner.updates == first.learner.updates == 0
+    assert resumed.learner.version > 700 and resumed.metrics.resumed_updates._value.get() == 0

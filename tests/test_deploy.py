@@ -14,7 +14,7 @@ from prometheus_client import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 
 from ctxnav import wire
-from ctxnav.metrics import ActorMetrics, EvaluatorMetrics, LearnerMetrics
+from ctxnav.metrics import ActorMetrics, EvaluatorMetrics, LauncherMetrics, LearnerMetrics
 from tests.helpers import free_port
 
 DEPLOY = Path(__file__).parent.parent / "deploy"
@@ -22,8 +22,9 @@ CLIENT_ROLES = ("actor", "evaluator", "stranger")  # certificate CNs ctxnav-<rol
 
 
 def exported_series() -> dict[str, set[str]]:
-    """Every series the three services export (with each labelled family used once), by name."""
-    actor, learner, evaluator = ActorMetrics(), LearnerMetrics(), EvaluatorMetrics()
+    """Every series the three services and the launcher export (each labelled family used once), by name."""
+    actor, learner, evaluator, launcher = ActorMetrics(), LearnerMetrics(), EvaluatorMetrics(), LauncherMetrics()
+    launcher.restarts.labels("actor").inc()
     actor.episodes.labels("actor", "success").inc()
     learner.rollouts_dropped.labels("stale").inc()
     learner.count_drop("rollout", "malformed")
@@ -33,7 +34,7 @@ def exported_series() -> dict[str, set[str]]:
     for gauge in evaluator.eval.values():
         gauge.labels("known_scenes_known_targets", "kitchen", "true").set(0.5)
     series: dict[str, set[str]] = {}
-    for m in (actor, learner, evaluator):
+    for m in (actor, learner, evaluator, launcher):
         for family in text_string_to_metric_families(generate_latest(m.registry).decode()):
             for s in family.samples:
                 series.setdefault(s.name, set()).update(s.labels)
@@ -57,7 +58,7 @@ def test_dashboard_queries_name_exported_metrics_and_labels():
 
 def test_prometheus_config_scrapes_the_local_cluster_ports():
     text = (DEPLOY / "prometheus.yml").read_text()
-    for port in (9100, 9102, 9110):
+    for port in (9100, 9101, 9102, 9110):
         assert f"127.0.0.1:{port}" in text
 
 

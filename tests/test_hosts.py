@@ -372,7 +372,9 @@ def test_an_actor_host_cut_off_for_30_s_carries_on_and_rejoins(hosts):
     assert not any(math.isnan(f) for f in values), f"the learner's /metrics stopped answering: {values}"
     grew = [cut_at] + [t for (t, f), (_, before) in zip(learned[1:], learned) if f > before] + [learned[-1][0]]
     stall = max(b - a for a, b in zip(grew, grew[1:]))
-    # A weights broadcast (BLOCK) to the silent host waits up to Zenoh's wait_before_close, 5 s.
+    # A weights broadcast (BLOCK) to the silent host waits up to Zenoh's wait_before_close, 5 s, and the
+    # learner's session delivers no rollout meanwhile, the near actor's included: moving the put to a
+    # thread of its own left the same 4.5 s without a learned frame (measured), so the pause is Zenoh's.
     assert stall < 10, f"the learner learned nothing for {stall:.1f} s of the cut: {values}"
     log.info(
         "link cut for %.1f s: learning stalled %.1f s at most; learned from the far actor %.1f s after",

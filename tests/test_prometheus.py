@@ -19,7 +19,13 @@ from pathlib import Path
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from ctxnav.services.launcher import ACTOR_TARGETS, EVALUATOR_METRICS, FIRST_ACTOR_METRICS, LEARNER_METRICS
+from ctxnav.services.launcher import (
+    ACTOR_TARGETS,
+    EVALUATOR_METRICS,
+    FIRST_ACTOR_METRICS,
+    LAUNCHER_METRICS,
+    LEARNER_METRICS,
+)
 from tests.helpers import free_port, require_program
 from tests.test_services import EXPERIMENT, metric
 
@@ -27,7 +33,12 @@ pytestmark = pytest.mark.cluster  # not in the quick loop (pytest -m "not cluste
 REPO = Path(__file__).parent.parent
 CONFIG = REPO / "deploy" / "prometheus.yml"
 DASHBOARD = REPO / "deploy" / "grafana" / "ctxnav-dashboard.json"
-FIXED_PORTS = {"learner": LEARNER_METRICS, "evaluator": EVALUATOR_METRICS, "actor-0": FIRST_ACTOR_METRICS}
+FIXED_PORTS = {
+    "learner": LEARNER_METRICS,
+    "launcher": LAUNCHER_METRICS,
+    "evaluator": EVALUATOR_METRICS,
+    "actor-0": FIRST_ACTOR_METRICS,
+}
 STATIC_ACTOR_TARGETS = 8  # 9110-9117 in deploy/prometheus.yml
 # What Grafana puts in for its built-in interval variables (5 s scrapes: $__rate_interval is at least 4 of them).
 GRAFANA_INTERVALS = {"__rate_interval": "1m", "__interval": "15s", "__range": "1h"}
@@ -222,10 +233,11 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
 
         wanted = {
             ("ctxnav-learner", "127.0.0.1:9100"),
+            ("ctxnav-launcher", "127.0.0.1:9101"),
             ("ctxnav-evaluator", "127.0.0.1:9102"),
             ("ctxnav-actor", "127.0.0.1:9110"),
         }
-        wait_for("learner, evaluator and actor-0 targets up", lambda: all(health().get(t) == "up" for t in wanted), 90)
+        wait_for("the four kinds of targets up", lambda: all(health().get(t) == "up" for t in wanted), 90)
         assert sum(job == "ctxnav-actor" for job, _ in health()) == STATIC_ACTOR_TARGETS
 
         # every panel's query is valid PromQL; once training runs and the evaluator has reported,

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-CLUSTER_MODULES = ("test_services.py", "test_hosts.py", "test_prometheus.py")  # every test in them starts processes
+# every test in these starts processes
+CLUSTER_MODULES = ("test_services.py", "test_hosts.py", "test_prometheus.py", "test_healing.py")
 CLUSTER_FIXTURES = ("tls_dir", "cluster", "hosts", "slurm")  # what a test elsewhere would need to do the same
 CLUSTER_TESTS = ("test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report",)  # `ctxnav reproduce`
 

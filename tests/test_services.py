@@ -18,6 +18,7 @@ import torch
 
 from ctxnav import wire
 from ctxnav.experiment import ExperimentConfig
+from ctxnav.learning.checkpoint import read_checkpoint
 from ctxnav.services.actor.service import ActorServiceConfig
 from ctxnav.services.evaluator.service import EvaluatorServiceConfig
 from ctxnav.services.learner.service import LearnerServiceConfig
@@ -159,20 +160,24 @@ def test_learner_and_two_actors_train_and_recover_from_faults(cluster):
     # kill the learner and start it again: it resumes from its checkpoint, the actor reconnects
     wait_for("a checkpoint", lambda: any(cluster.checkpoints.glob("checkpoint-*.pt")), procs=[learner])
     time.sleep(3.5)  # let a newer checkpoint land
+    seen = metric(lp, "ctxnav_weights_version", service="learner")
     learner.kill()
     learner.wait()
     saved = max(int(p.stem.split("-")[1]) for p in cluster.checkpoints.glob("checkpoint-*.pt"))
+    checkpoint = read_checkpoint(cluster.checkpoints / f"checkpoint-{saved:010d}.pt")
     lp2 = free_port()
     learner2 = cluster.learner(lp2)
-    wait_for(
+    wait_for(  # numbered above every version broadcast before the kill, though the checkpoint is older
         "the restarted learner",
-        lambda: metric(lp2, "ctxnav_weights_version", service="learner") >= saved,
+        lambda: metric(lp2, "ctxnav_weights_version", service="learner") > seen,
         procs=[learner2, actors[1]],
     )
+    assert metric(lp2, "ctxnav_resumed_updates") == checkpoint.updates > 0
+    assert metric(lp2, "ctxnav_run_frames") >= checkpoint.frames  # the run's progress, not the process's
     wait_for("the actor to rejoin", lambda: metric(lp2, "ctxnav_actors_alive") == 1, procs=[learner2, actors[1]])
     wait_for(
         "training after the restart",
-        lambda: metric(lp2, "ctxnav_weights_version", service="learner") >= saved + 10,
+        lambda: metric(lp2, "ctxnav_weights_version", service="learner") >= seen + 10,
         procs=[learner2],
     )
     assert "resumed from" in Path(learner2.log_path).read_text()

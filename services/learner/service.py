@@ -7,7 +7,9 @@ versioned weights every few updates, answers late joiners' weights and config qu
 live actors by their liveliness tokens, logs the evaluator's reports and exports their latest
 figures (so one scrape of the learner shows the run's quality), checkpoints atomically every so
 often and on SIGTERM, and on start resumes from the newest valid checkpoint with version and
-frames continuing.
+frames continuing. A checkpoint that cannot be written (a full disk, a read-only folder) is logged and
+counted while training goes on; the previous one stays intact. Weights versions come from a lease
+(`CheckpointDir.lease_versions`) so that they never go back, even after a kill -9.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from ctxnav.learning.rollout import concatenate
 from ctxnav.metrics import LearnerMetrics
 from ctxnav.service import RateMeter, Service, ServiceConfig, setup_compute
 
+VERSION_LEASE_BLOCK = 1000  # versions leased per write of the lease file (about 100 s of updates of `ours`)
+
 
 @dataclass(frozen=True)
 class LearnerServiceConfig(ServiceConfig):
@@ -41,7 +45,9 @@ class LearnerServiceConfig(ServiceConfig):
     metrics_port: int = 9100  # the /metrics port; 0: any free port
     max_seconds: float | None = None  # stop after this long (None: at the frame budget)
     checkpoint_dir: str = "runs/default/checkpoints"  # where checkpoints are written and resumed from
-    checkpoint_seconds: float = 120.0  # seconds between checkpoints (Sample Factory's default)
+    checkpoint_seconds: float = 20.0  # seconds between checkpoints: a kill -9 loses at most this much learning. A
+    # checkpoint of the largest model (ours_lstm, 58 MB) takes 0.6 s to write on a busy 2-core host, 3% of 20 s
+    # (docs/benchmarks.md); Sample Factory's 120 s lost too much
     keep_checkpoints: int = 3  # the newest this many are kept
     broadcast_every: int = 4  # updates between weight broadcasts
     inbox_size: int = 16  # rollouts waiting to be learned from; beyond this the oldest is dropped. Small, so
@@ -74,6 +80,7 @@ class LearnerService(Service):
         self._alive_lock = threading.Lock()
         self._weights = b""
         self._config_bytes = wire.encode_config(experiment)
+        self._lease_due = 0  # the version at which the lease file is written again
         self._resume()
 
     # -- state ---------------------------------------------------------------------------
@@ -81,16 +88,51 @@ class LearnerService(Service):
         found = self.checkpoints.latest(resumable=True)
         if found is None:
             self.log.info("no checkpoint in %s: starting at version 0", self.config.checkpoint_dir)
-            return
-        checkpoint, path = found
-        self.learner.restore(checkpoint)
-        self.log.info("resumed from %s: version %d, %d frames", path, self.learner.version, self.learner.frames)
+        else:
+            checkpoint, path = found
+            self.learner.restore(checkpoint)
+            self.metrics.resumed_updates.set(self.learner.updates)
+            self._show_progress()
+            self.log.info("resumed from %s: version %d, %d frames", path, self.learner.version, self.learner.frames)
+        leased = self.checkpoints.leased_version()
+        if leased and leased >= self.learner.version:  # versions up to the lease may have been broadcast already
+            self.learner.version = leased + 1
+            self.log.info("weights versions continue from %d, above every version leased before", leased + 1)
+
+    def _show_progress(self) -> None:
+        self.metrics.run_frames.set(self.learner.frames)
+        self.metrics.run_updates.set(self.learner.updates)
 
     def checkpoint(self) -> None:
-        path = self.checkpoints.save(self.learner.checkpoint(to_dict(self.experiment)))
+        """Write a checkpoint; a failure is logged and counted, and training goes on with the previous
+        checkpoint intact (atomic writes replace a file only once the new one is complete)."""
+        t0 = time.perf_counter()
+        try:
+            path = self.checkpoints.save(self.learner.checkpoint(to_dict(self.experiment)))
+        except OSError as e:
+            self.metrics.checkpoints.labels("failed").inc()
+            self.log.error("checkpoint of version %d FAILED (%s); training goes on", self.learner.version, e)
+            return
+        self.metrics.checkpoints.labels("written").inc()
+        self.metrics.checkpoint_seconds.observe(time.perf_counter() - t0)
         self.log.info("checkpoint %s", path)
 
+    def _lease(self) -> None:
+        """Lease versions a block ahead of the current one. A failure is logged and counted, and tried
+        again a tenth of a block later: versions stay monotonic unless this learner is killed before then."""
+        version = self.learner.version
+        try:
+            self.checkpoints.lease_versions(version + VERSION_LEASE_BLOCK)
+        except OSError as e:
+            self.metrics.checkpoints.labels("failed").inc()
+            self.log.error("version lease FAILED (%s); training goes on", e)
+            self._lease_due = version + VERSION_LEASE_BLOCK // 10
+            return
+        self._lease_due = version + VERSION_LEASE_BLOCK
+
     def _encode_weights(self) -> bytes:
+        if self.learner.version >= self._lease_due:  # before these weights go out under their version
+            self._lease()
         self._weights = wire.encode_weights(
             self.learner.version, self.model_config, self.model.state_dict(), self.learner.frames
         )
@@ -144,6 +186,7 @@ class LearnerService(Service):
                 self.metrics.rollouts_dropped.labels("stale").inc()
                 continue
             self.metrics.frames.inc(batch.frames)
+            self._show_progress()
             self.metrics.policy_lag.observe(stats.policy_lag)
             for term, value in (("total", stats.loss), ("policy", stats.policy_loss), ("value", stats.value_loss)):
                 self.metrics.loss.labels(term).set(value)

@@ -1,14 +1,17 @@
-"""`ctxnav bench learning`: context-grid build cost, policy inference and learner update speed."""
+"""`ctxnav bench learning`: context-grid build cost, policy inference, learner update speed and what
+a learner checkpoint costs (the learner service's checkpoint period is chosen from it)."""
 
 from __future__ import annotations
 
 import statistics
+import tempfile
 import time
 
 import numpy as np
 import torch
 
 from ctxnav.context.grid import GridConfig, build_grid, target_similarity
+from ctxnav.learning.checkpoint import CheckpointDir
 from ctxnav.learning.learner import Learner, LearnerConfig
 from ctxnav.learning.rollout import Rollout
 from ctxnav.models.gcn import example_graph
@@ -80,6 +83,7 @@ def bench_models(batch: int = 16, repeats: int = 200) -> list[dict]:
         for _ in range(n):
             learner.update(rollout)
         update = (time.perf_counter() - t0) / n
+        checkpoint_ms, checkpoint_mb = bench_checkpoint(learner)
         rows.append(
             {
                 "model": name,
@@ -88,9 +92,25 @@ def bench_models(batch: int = 16, repeats: int = 200) -> list[dict]:
                 "infer_ms": infer * 1e3,
                 "update_ms": update * 1e3,
                 "update_samples_per_s": t_len * batch / update,
+                "checkpoint_ms": checkpoint_ms,
+                "checkpoint_mb": checkpoint_mb,
             }
         )
     return rows
+
+
+def bench_checkpoint(learner: Learner, repeats: int = 5) -> tuple[float, float]:
+    """Median ms to take and write (fsync'd, atomically) a resumable checkpoint, as the learner service
+    does, and the file's size in MB."""
+    with tempfile.TemporaryDirectory() as folder:
+        checkpoints = CheckpointDir(folder, keep=2)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            path = checkpoints.save(learner.checkpoint({}))
+            times.append(time.perf_counter() - t0)
+            learner.version += 1  # the next file, as after an update
+        return statistics.median(times) * 1e3, path.stat().st_size / 1e6
 
 
 def run(quick: bool = False) -> dict:
@@ -109,11 +129,12 @@ def table(result: dict) -> str:
         f"context grid from {g['scene']} views (median {g['boxes_median']:.0f} boxes, max {g['boxes_max']};"
         f" all states average {g['boxes_mean_all_states']:.1f}): {g['grid_us']:.1f} us per grid (median)",
         "",
-        f"{'model':<16} {'params':>9} {'infer ms (b=16)':>16} {'update ms (5x16)':>17} {'samples/s':>10}",
+        f"{'model':<16} {'params':>9} {'infer ms (b=16)':>16} {'update ms (5x16)':>17} {'samples/s':>10}"
+        f" {'checkpoint ms':>14} {'MB':>6}",
     ]
     for r in result["models"]:
         lines.append(
             f"{r['model']:<16} {r['parameters']:>9} {r['infer_ms']:>16.2f} {r['update_ms']:>17.2f}"
-            f" {r['update_samples_per_s']:>10.0f}"
+            f" {r['update_samples_per_s']:>10.0f} {r['checkpoint_ms']:>14.1f} {r['checkpoint_mb']:>6.1f}"
         )
     return "\n".join(lines)

@@ -12,12 +12,17 @@ else (a bare state dict, another format version, a truncated file) is a `Checkpo
 says what the file is.
 
 In a folder (`CheckpointDir`) files are named by version, so their order is their age; the
-newest that reads is the one to resume from, and corrupt ones are reported and skipped.
+newest that reads is the one to resume from, and corrupt ones are reported and skipped. The folder
+also holds the learner's version lease (`LEASE_FILE`): the highest weights version it may have
+broadcast, reserved a block ahead, so that a learner resumed after a kill -9 numbers its weights
+above every version the actors saw, though its checkpoint is older (versions never go back).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import io
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,13 +30,14 @@ from typing import Any
 
 import torch
 
-from ctxnav.storage import atomic_write
+from ctxnav.storage import atomic_write, write_json
 
 log = logging.getLogger(__name__)
 
 FORMAT = "ctxnav-checkpoint"
 FORMAT_VERSION = 1
 PATTERN = "checkpoint-*.pt"
+LEASE_FILE = "version-lease.json"
 
 
 class CheckpointError(ValueError):
@@ -56,9 +62,13 @@ class Checkpoint:
 
 
 def write_checkpoint(path: str | Path, checkpoint: Checkpoint) -> Path:
-    """Write `checkpoint` to `path` atomically."""
+    """Write `checkpoint` to `path` atomically; OSError if the disk is full or read-only. It is
+    serialised in memory first: torch.save straight into a file on a full disk raises a RuntimeError
+    from its zip writer that hides the OSError."""
     state = {"format": FORMAT, "format_version": FORMAT_VERSION, **dataclasses.asdict(checkpoint)}
-    return atomic_write(path, lambda f: torch.save(state, f))
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 
 def read_checkpoint(path: str | Path) -> Checkpoint:
@@ -107,6 +117,21 @@ class CheckpointDir:
         for old in sorted(self.directory.glob(PATTERN))[: -self.keep]:
             old.unlink(missing_ok=True)
         return path
+
+    def leased_version(self) -> int:
+        """The highest version the lease allowed (0 without a lease; an unreadable one is reported)."""
+        path = self.directory / LEASE_FILE
+        if not path.exists():
+            return 0
+        try:
+            return int(json.loads(path.read_text())["version"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            log.error("ignoring unreadable version lease %s: %s", path, e)
+            return 0
+
+    def lease_versions(self, version: int) -> None:
+        """Allow broadcasting versions up to `version` (atomically; OSError if it cannot be written)."""
+        write_json(self.directory / LEASE_FILE, {"version": version})
 
     def latest(self, resumable: bool = False) -> tuple[Checkpoint, Path] | None:
         """The newest checkpoint that reads (and, with `resumable`, can be resumed); the others are
