@@ -238,7 +238,7 @@ def _watch(
             except OSError:
                 m = {}
             print(status(m), file=sys.stderr, flush=True)
-        time.sleep(0.5)
+        time.sleep(0.1)  # a dead child is seen within 0.1 s: an actor killed on a 2-core host is all its acting
     return None
 
 

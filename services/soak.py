@@ -43,6 +43,7 @@ from ctxnav.world.cache import default_cache_dir
 from ctxnav.world.render import RenderConfig
 
 SAMPLE_SECONDS = 1.0
+END_MARGIN = 5.0  # seconds before a run's end in which nothing is killed (no time left to see it recover)
 QUICK = ExperimentConfig(room_types=("bathroom",), scene_indices=(1,), targets=("LightSwitch",), num_envs=8)
 
 
@@ -164,7 +165,8 @@ class Killer:
         self.kills = dict.fromkeys(self.every, 0)
         self.learner_kills: list[dict] = []
 
-    def step(self, run: ClusterRun, now: float, learner: dict | None) -> None:
+    def step(self, run: ClusterRun, now: float, learner: dict | None, end: float) -> None:
+        """Kill what is due, but not in the last `END_MARGIN` seconds before `end` (nothing to measure)."""
         last = self.learner_kills[-1] if self.learner_kills else None
         if last is not None and "recovery_seconds" not in last and learner is not None:
             resumed = _value(learner, "ctxnav_resumed_updates")
@@ -173,7 +175,7 @@ class Killer:
             if "resumed_frames" in last and _value(learner, "ctxnav_run_frames") > last["resumed_frames"]:
                 last["recovery_seconds"] = now - last["t"]
         for kind, due in list(self.due.items()):
-            if now >= due:
+            if now >= due and now < end - END_MARGIN:
                 self.due[kind] = due + self.every[kind]
                 self._kill(run, kind, now)
 
@@ -206,7 +208,7 @@ def run_once(exp: ExperimentConfig, config: SoakConfig, folder: Path, disturbed:
             now = time.monotonic() - run.start
             learner = run.sample()
             if killer is not None:
-                killer.step(run, now, learner)
+                killer.step(run, now, learner, config.minutes * 60)
             if now - last_line >= 60:
                 last_line = now
                 frames, left = _value(learner, "ctxnav_run_frames") or 0, config.minutes * 60 - now

@@ -27,8 +27,8 @@ LOG_LINES = 20  # lines of a child's log shown when the cluster gives up on it
 class RestartPolicy:
     """How dead children are restarted (the cluster's config is one, so these are its flags too)."""
 
-    restart_backoff: float = 1.0  # seconds from a child's death to its restart; doubled for each death in a row
-    # within the window after its start
+    restart_backoff: float = 0.1  # seconds from a child's death to its restart (systemd's RestartSec default);
+    # doubled for each death in a row within the window after its start
     restart_max_backoff: float = 30.0  # the longest wait before a restart
     max_restarts: int = 5  # restarts in a row of a child that died within the window after its start; dying so
     # once more stops the cluster
