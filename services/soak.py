@@ -189,13 +189,7 @@ class Killer:
         os.kill(children[name], signal.SIGKILL)
         self.kills[kind] += 1
         if kind == "learner":
-            self.learner_kills.append(
-                {
-                    "t": now,
-                    "updates_before": _value(before, "ctxnav_run_updates"),
-                    "version_before": _value(before, "ctxnav_weights_version"),
-                }
-            )
+            self.learner_kills.append({"t": now, "updates_before": _value(before, "ctxnav_run_updates")})
 
 
 def run_once(exp: ExperimentConfig, config: SoakConfig, folder: Path, disturbed: bool) -> dict:
