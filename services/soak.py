@@ -44,6 +44,11 @@ from ctxnav.world.render import RenderConfig
 
 SAMPLE_SECONDS = 1.0
 END_MARGIN = 5.0  # seconds before a run's end in which nothing is killed (no time left to see it recover)
+# A frame budget no soak reaches, so that both runs last their minutes: at the default 25 M a fast
+# host's undisturbed run would stop at its budget first (this one's, at 10,000 frames/s, after 42
+# minutes) and the two runs would be compared at the same frames. The learning rate then stays at its
+# start value, in both runs alike.
+UNREACHABLE_FRAMES = 10**13
 QUICK = ExperimentConfig(room_types=("bathroom",), scene_indices=(1,), targets=("LightSwitch",), num_envs=8)
 
 
@@ -63,7 +68,8 @@ def experiment(model: str, quick: bool) -> ExperimentConfig:
     """The throughput benchmark's run with `model` and this host's cache ($CTXNAV_CACHE now); `quick`:
     one bathroom at 96x72 instead."""
     exp = throughput.experiment(model)
-    exp = replace(exp, world=replace(exp.world, cache_dir=str(default_cache_dir())))
+    exp = replace(exp, world=replace(exp.world, cache_dir=str(default_cache_dir())),
+                  learner=replace(exp.learner, total_frames=UNREACHABLE_FRAMES))  # fmt: skip
     if quick:
         return replace(exp, **{f: getattr(QUICK, f) for f in ("room_types", "scene_indices", "targets", "num_envs")},
                        world=replace(exp.world, render=RenderConfig(width=96, height=72)))  # fmt: skip
@@ -215,6 +221,10 @@ def run_once(exp: ExperimentConfig, config: SoakConfig, folder: Path, disturbed:
             time.sleep(SAMPLE_SECONDS)
     finally:
         status = run.stop()
+    lasted = time.monotonic() - run.start
+    if lasted < config.minutes * 60 - END_MARGIN:  # its frames would not be a soak's of this length
+        why = f"exit status {status}; see {run.log_path}"
+        raise RuntimeError(f"the cluster stopped after {lasted:.0f} s of the soak's {config.minutes * 60:.0f} ({why})")
     versions = run.series("ctxnav_weights_version", service="learner")
     frames, updates = run.series("ctxnav_run_frames"), run.series("ctxnav_run_updates")
     first = next((t for t, s in run.samples if s.get(("ctxnav_run_frames", ()), 0) > 0), None)

@@ -11,6 +11,7 @@ import sys
 import pytest
 
 from ctxnav.config import to_dict
+from ctxnav.services import soak as soak_bench
 from ctxnav.services.processes import free_port
 from ctxnav.services.soak import SoakConfig, run_soak
 from ctxnav.storage import write_json
@@ -38,6 +39,17 @@ def test_the_short_soak_kills_every_kind_of_child_and_the_cluster_heals_each_tim
     assert soak["version_monotonic"] and soak["versions_sampled"] > 30, logs  # over both learner restarts
     assert soak["frames"] > soak["learner_kills"][-1]["resumed_frames"]
     assert soak["messages_dropped"] == 0 and soak["checkpoint_failures"] == 0
+
+
+def test_a_soak_run_that_ends_before_its_minutes_is_an_error(tmp_path, monkeypatch):
+    """A cluster that stops early (here: at a frame budget it reaches in seconds) is not a soak of
+    that length: comparing its frames with the other run's would be wrong, so the soak refuses it."""
+    monkeypatch.setenv("CTXNAV_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(soak_bench, "UNREACHABLE_FRAMES", 2_000)
+    exp = soak_bench.experiment("ours_grid", quick=True)
+    config = SoakConfig(minutes=2, kill_actor_every=None, kill_learner_every=None)
+    with pytest.raises(RuntimeError, match=r"the cluster stopped after \d+ s of the soak's 120 \(exit status 0"):
+        soak_bench.run_once(exp, config, tmp_path / "run", disturbed=False)
 
 
 def test_a_child_that_fails_at_every_start_stops_the_cluster_with_its_last_log_lines(tmp_path):
