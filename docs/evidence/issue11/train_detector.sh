@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # The learned detector of docs/detector.md: train (resumable: run again after an interruption), score on
 # the train and the unseen test scenes, draw Fig. 4. Settings by environment:
-#   RUN (runs/detector), STEPS (the config's default), MINUTES (unset: to the end), EXTRA (more train flags)
+#   RUN (runs/detector), STEPS (10000, what the committed figures used; the config's default is 20000),
+#   MINUTES (unset: to the end), EXTRA (more train flags)
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 RUN=${RUN:-runs/detector}
+STEPS=${STEPS:-10000}
 .venv/bin/ctxnav detector train --run-dir "$RUN" ${STEPS:+--steps "$STEPS"} ${MINUTES:+--minutes "$MINUTES"} ${EXTRA:-}
 for split in train test; do
     .venv/bin/ctxnav detector eval --weights "$RUN/detector.pt" --split "$split" --frames-per-scene 64 \
