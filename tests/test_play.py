@@ -141,7 +141,8 @@ def test_a_person_plays_to_success_then_a_done_failure_and_makes_the_human_row(b
     page.select_option("#split", UNSEEN)
     page.select_option("#room", "bathroom")
     page.click("#start")
-    page.wait_for_selector("#game:not([hidden])")
+    page.wait_for_function("!document.querySelector('#game').hidden || document.querySelector('#error').textContent")
+    assert page.text_content("#error") == "" and page.is_visible("#game")
     assert page.text_content("#steps") == "0" and page.is_hidden("#map")
     index = int(page.get_attribute("#game", "data-index"))
     experiment = load_config_file(ExperimentConfig, config)
@@ -179,6 +180,23 @@ def test_a_person_plays_to_success_then_a_done_failure_and_makes_the_human_row(b
     found = figures(row, UNSEEN, "done")
     assert found.rooms["bathroom"] == (50.0, 50.0) and found.failures["done_failure"] == 50.0
     assert len(read_episodes(reproduce / "human", UNSEEN, "done").rooms) == 2
+
+
+def test_a_name_typed_while_the_options_load_is_kept(browser, play_setup):
+    """A slow server must not blank the name: the page once restored the remembered (here: no) name after
+    its options arrived, over what had been typed meanwhile, and Start then failed for want of a name."""
+    pages, _, _ = play_setup
+    page = browser.new_page()
+    held = []
+    page.route("**/api/play/options", lambda route: held.append(route))  # the request waits until released
+    page.goto(pages.url + "/")
+    while not held:
+        page.wait_for_timeout(50)
+    page.fill("#player", "tester")
+    held[0].continue_()
+    page.wait_for_selector(f"#split option[value='{UNSEEN}']", state="attached")
+    assert page.input_value("#player") == "tester"
+    page.close()
 
 
 def test_bad_requests_get_a_4xx_and_the_server_keeps_serving(play_setup):

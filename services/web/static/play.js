@@ -14,6 +14,9 @@ function keyName(key) {
 }
 
 async function init() {
+  // The remembered name goes in before the first wait, and only into an empty field: a name typed while
+  // the options load is kept.
+  $("player").value ||= localStorage.getItem("ctxnav-player") || "";
   options = await api("/api/play/options");
   fill($("split"), options.splits, options.default_split);
   fill($("room"), options.rooms, options.rooms[0]);
@@ -25,7 +28,6 @@ async function init() {
     row.innerHTML = `<td>${action}</td><td>${keys.map((k) => `<kbd>${keyName(k)}</kbd>`).join(" ")}</td>`;
     return row;
   }));
-  $("player").value = localStorage.getItem("ctxnav-player") || "";
   tally();
 }
 
