@@ -116,6 +116,7 @@ EVAL_FLAGS = (
         help="done (Table I, with the Done signal) and/or no_done (Table II); default both",
     ),
 )
+EVAL_RUN_FLAGS = (*EVAL_FLAGS, Flag("--workers", "workers"))  # `ctxnav eval` only: replay plays in one process
 
 
 def _add_world_args(p: argparse.ArgumentParser) -> None:
@@ -305,7 +306,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     # Small networks, batches of 16: one thread is fastest, and on a busy machine a second one that
     # waits for a core made a 250-episode evaluation 25 times slower (docs/benchmarks.md).
     torch.set_num_threads(1)
-    eval_config = merge(EvalConfig(), path_overrides(args, EVAL_FLAGS))
+    eval_config = merge(EvalConfig(), path_overrides(args, EVAL_RUN_FLAGS))
     if args.full:
         eval_config = merge(eval_config, {"episodes_per_pair": PAPER_EPISODES})
     suite = EvaluationSuite(experiment, eval_config)
@@ -500,7 +501,7 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     from ctxnav.evaluation import EvalConfig
 
     p.add_argument("--checkpoint", required=True, help="a checkpoint file, or a folder of them (its newest)")
-    add_path_flags(p, EvalConfig, EVAL_FLAGS)
+    add_path_flags(p, EvalConfig, EVAL_RUN_FLAGS)
     p.add_argument("--full", action="store_true", help="the paper's 250 episodes per scene and target")
     p.add_argument("--out-dir", default="runs/eval", help="results.jsonl, table.md, pictures/")
     p.add_argument("--cache-dir", help="scene cache folder (default: this host's; 'none' disables it)")

@@ -214,8 +214,11 @@ class PlanRunner:
         if checkpoint is not None:
             model.load_state_dict(checkpoint.model)
         suite = EvaluationSuite(
-            experiment, EvalConfig(episodes_per_pair=self.config.episodes, splits=cell.row.splits, seed=0)
-        )
+            experiment,
+            EvalConfig(
+                episodes_per_pair=self.config.episodes, splits=cell.row.splits, seed=0, workers=os.cpu_count() or 1
+            ),
+        )  # the cell's training is over: its final evaluation has every core
         print(f"cell {k} of {len(self.cells)} ({cell.name}): evaluating {cell.row.label},"
               f" {self.config.episodes} episodes per scene and target", file=sys.stderr)  # fmt: skip
         start = time.monotonic()

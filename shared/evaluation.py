@@ -22,16 +22,26 @@ from __future__ import annotations
 
 import json
 import logging
+import multiprocessing as mp
 import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 from torch import nn
 
 from ctxnav.config import to_dict
-from ctxnav.experiment import AgentInputs, ExperimentConfig, build_scenes, load_inputs, make_sampler, make_vec
+from ctxnav.experiment import (
+    AgentInputs,
+    ExperimentConfig,
+    build_scenes,
+    load_inputs,
+    make_model,
+    make_sampler,
+    make_vec,
+)
 from ctxnav.learning.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
 from ctxnav.learning.evaluate import run_episodes
 from ctxnav.learning.measures import MEASURES, summarize
@@ -73,6 +83,8 @@ class EvalConfig:
     pictures: int = 2  # episodes drawn per split and mode
     known_scenes: int = 10  # train scenes per room type in the known-scenes split: the first of the pool
     # (the paper's 10), so a pool of hundreds is not all evaluated
+    workers: int = 1  # processes playing the (split, mode) runs side by side, for an evaluation that has
+    # the machine to itself (a reproduction's final one); the results do not depend on it
 
     def __post_init__(self) -> None:
         for name in self.splits:
@@ -82,6 +94,8 @@ class EvalConfig:
             raise ValueError(f"eval.episodes_per_pair must be >= 1, got {self.episodes_per_pair}")
         if self.known_scenes < 1:
             raise ValueError(f"eval.known_scenes must be >= 1, got {self.known_scenes}")
+        if self.workers < 1:
+            raise ValueError(f"eval.workers must be >= 1, got {self.workers}")
 
 
 class EvaluationSuite:
@@ -133,39 +147,74 @@ class EvaluationSuite:
         With `progress_seconds`, a status line per split and mode (episodes, rate, ETA) at most that
         often on stderr: a full evaluation takes minutes. `stop` set meanwhile raises `Stopped`.
         `played`, if given, receives every finished episode as {split: {mode: [EpisodeStats]}}
-        (the reproduction's bootstrap intervals are over episodes)."""
+        (the reproduction's bootstrap intervals are over episodes). With `config.workers` > 1 the
+        split-and-mode runs play in that many processes, to the same figures."""
         cfg = self.config
+        runs = [(split, done) for split in cfg.splits for done in cfg.done_modes]
+        if cfg.workers > 1 and len(runs) > 1:
+            if stop is not None:
+                raise ValueError("eval.workers > 1 cannot be stopped mid-evaluation: use one worker")
+            played_runs = self._in_workers(model, runs, out_dir, tag, progress_seconds)
+        else:
+            played_runs = {run: self._play(model, *run, out_dir, tag, progress_seconds, stop) for run in runs}
         results: dict[str, dict] = {}
-        for split in cfg.splits:
-            results[split] = {}
-            for done in cfg.done_modes:
-                episodes, inputs = self.episodes(split, done, stop)
-                mode = "done" if done else "no_done"
-                progress = (
-                    None
-                    if progress_seconds is None
-                    else Progress(len(episodes), f"evaluating {split} ({mode})", "episodes", progress_seconds)
-                )
-                stats = run_episodes(
-                    model,
-                    episodes,
-                    lambda src, n, i=inputs: make_vec(self.experiment, i, src, n),
-                    num_envs=cfg.num_envs,
-                    seed=cfg.seed,
-                    progress=progress,
-                    stop=stop,
-                )
-                results[split][mode] = summarize(stats)
-                if played is not None:
-                    played.setdefault(split, {})[mode] = stats
-                if out_dir is not None and cfg.pictures:
-                    self._pictures(
-                        Path(out_dir),
-                        f"{tag}{split}-{mode}",
-                        episodes[:: max(1, len(episodes) // cfg.pictures)][: cfg.pictures],
-                        inputs,
-                    )
+        for split, done in runs:
+            mode = "done" if done else "no_done"
+            stats = played_runs[split, done]
+            results.setdefault(split, {})[mode] = summarize(stats)
+            if played is not None:
+                played.setdefault(split, {})[mode] = stats
         return results
+
+    def _play(
+        self,
+        model: nn.Module,
+        split: str,
+        done: bool,
+        out_dir: str | Path | None,
+        tag: str,
+        progress_seconds: float | None,
+        stop: threading.Event | None = None,
+    ) -> list[EpisodeStats]:
+        """One split in one mode: its fixed episodes played, a few of them drawn."""
+        cfg = self.config
+        episodes, inputs = self.episodes(split, done, stop)
+        mode = "done" if done else "no_done"
+        progress = (
+            None
+            if progress_seconds is None
+            else Progress(len(episodes), f"evaluating {split} ({mode})", "episodes", progress_seconds)
+        )
+        stats = run_episodes(
+            model,
+            episodes,
+            lambda src, n, i=inputs: make_vec(self.experiment, i, src, n),
+            num_envs=cfg.num_envs,
+            seed=cfg.seed,
+            progress=progress,
+            stop=stop,
+        )
+        if out_dir is not None and cfg.pictures:
+            self._pictures(
+                Path(out_dir),
+                f"{tag}{split}-{mode}",
+                episodes[:: max(1, len(episodes) // cfg.pictures)][: cfg.pictures],
+                inputs,
+            )
+        return stats
+
+    def _in_workers(
+        self, model: nn.Module, runs: list[tuple[str, bool]], out_dir, tag: str, progress_seconds: float | None
+    ) -> dict[tuple[str, bool], list[EpisodeStats]]:
+        """The runs on `workers` spawned processes, each with its own copy of the model and of the scenes it
+        needs; the runs without Done (up to 300 steps an episode) first, so the last to finish is short.
+        Each run is seeded on its own, so it plays exactly as it would in this process."""
+        ordered = sorted(runs, key=lambda run: run[1])
+        state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+        setup = (self.experiment, self.config, state)
+        jobs = [(split, done, out_dir, tag, progress_seconds) for split, done in ordered]
+        with mp.get_context("spawn").Pool(min(self.config.workers, len(jobs)), _start_worker, setup) as pool:
+            return dict(pool.imap_unordered(_worker_play, jobs))
 
     def _pictures(self, out: Path, name: str, episodes, inputs: AgentInputs) -> None:
         out.mkdir(parents=True, exist_ok=True)
@@ -173,6 +222,23 @@ class EvaluationSuite:
             write_image(out / f"{name}-{k}-trajectory.png", trajectory_map(ep))
             if inputs.cosine is not None:
                 write_image(out / f"{name}-{k}-grid.png", grid_figure(ep, inputs.cosine))
+
+
+_WORKER: tuple[EvaluationSuite, nn.Module] | None = None  # an evaluation worker process's suite and model
+
+
+def _start_worker(experiment: ExperimentConfig, config: EvalConfig, state: dict) -> None:
+    global _WORKER
+    torch.set_num_threads(1)  # one process per core, as `ctxnav eval`
+    model = make_model(experiment)
+    model.load_state_dict(state)
+    _WORKER = (EvaluationSuite(experiment, config), model)
+
+
+def _worker_play(job: tuple) -> tuple[tuple[str, bool], list[EpisodeStats]]:
+    split, done, out_dir, tag, progress_seconds = job
+    suite, model = _WORKER
+    return (split, done), suite._play(model, split, done, out_dir, tag, progress_seconds)
 
 
 def markdown_table(results: dict, method: str, mode: str = "done") -> str:

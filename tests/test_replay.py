@@ -22,6 +22,8 @@ from ctxnav.replay import RecordedEpisode, Recording, record_checkpoint
 from ctxnav.world.task import DONE_FAILURE
 from tests.test_play import UNSEEN, Pages, browser, ctxnav, small_config
 
+UNSEEN_TARGETS = "unseen_scenes_unseen_targets"
+
 __all__ = ["browser"]  # the fixture, shared with tests/test_play.py
 
 
@@ -54,6 +56,26 @@ def run(tmp_path_factory):
     )  # fmt: skip
     assert len(out.stdout.splitlines()) == 16  # 2 scenes x 4 targets x 2 episodes
     return folder, config, checkpoint, recording
+
+
+def test_two_evaluation_workers_play_the_episodes_that_one_plays(run, tmp_path):
+    """The reproduction's final evaluation plays its split-and-mode runs on every core: the figures, the
+    episodes (in the order they ended) and the pictures must be those of one process."""
+    _, _, path, _ = run
+    checkpoint = read_checkpoint(path)
+    experiment = from_dict(ExperimentConfig, checkpoint.config)
+    model = make_model(experiment)
+    model.load_state_dict(checkpoint.model)
+    runs = {}
+    for workers in (1, 2):
+        config = EvalConfig(episodes_per_pair=2, splits=(UNSEEN, UNSEEN_TARGETS), workers=workers, pictures=1)
+        played = {}
+        results = EvaluationSuite(experiment, config).evaluate(model, tmp_path / f"w{workers}", played=played)
+        runs[workers] = results, played
+    assert runs[1][0] == runs[2][0]
+    assert runs[1][1] == runs[2][1] and len(runs[2][1][UNSEEN_TARGETS]["no_done"]) > 0
+    pictures = {w: {p.name: p.read_bytes() for p in (tmp_path / f"w{w}").iterdir()} for w in (1, 2)}
+    assert pictures[1] == pictures[2] and len(pictures[2]) >= 4  # a trajectory map per split and mode at least
 
 
 def test_a_recording_holds_the_episodes_that_ctxnav_eval_scores(run):
