@@ -31,7 +31,7 @@ from ctxnav.learning.chance import random_policy_expectation
 from ctxnav.learning.checkpoint import Checkpoint, CheckpointDir, read_checkpoint
 from ctxnav.models.features import precompute_features
 from ctxnav.perception.learned import precompute_detections
-from ctxnav.reproduce.plan import Cell, ReproduceConfig, plan_cells
+from ctxnav.reproduce.plan import Cell, ReproduceConfig, evaluated_detector, plan_cells
 from ctxnav.reproduce.report import render_report
 from ctxnav.reproduce.results import RESULT_FILE, Played, machine, write_result
 from ctxnav.services.launcher import ClusterConfig, run_cluster
@@ -126,12 +126,12 @@ class PlanRunner:
             computed = precompute_detections(sorted(scenes), world, detector[len(LEARNED) :], workers=workers)
             print(f"reproduce: detections of {len(scenes)} scenes ready ({computed} computed now)", file=sys.stderr)
 
-    @staticmethod
-    def _evaluated_experiment(cell: Cell) -> ExperimentConfig:
-        """The cell's experiment at the lattice step it is evaluated at."""
+    def _evaluated_experiment(self, cell: Cell) -> ExperimentConfig:
+        """The cell's experiment at the lattice step and with the detector it is evaluated with."""
+        experiment = merge(cell.experiment, {"detector": evaluated_detector(cell, self.config)})
         if cell.row.eval_grid_step is None:
-            return cell.experiment
-        return merge(cell.experiment, {"world": {"navigation": {"grid_step": cell.row.eval_grid_step}}})
+            return experiment
+        return merge(experiment, {"world": {"navigation": {"grid_step": cell.row.eval_grid_step}}})
 
     def _frames_left(self, after: int) -> int:
         """Training frames of the cells after the `after`-th that are not trained yet."""
@@ -237,6 +237,7 @@ class PlanRunner:
             "model": cell.row.model,
             "embedding": cell.row.embedding,
             "eval_grid_step": cell.row.eval_grid_step,
+            "eval_detector": experiment.detector,
             "budget_frames": cell.experiment.learner.total_frames if checkpoint else 0,
             "frames": frames,
             "weights_version": version,

@@ -16,7 +16,7 @@ import pytest
 from ctxnav.learning.checkpoint import CheckpointDir
 from ctxnav.learning.measures import summarize
 from ctxnav.learning.rollout import EpisodeStats
-from ctxnav.reproduce.plan import ReproduceConfig, get_row, plan_cells
+from ctxnav.reproduce.plan import ReproduceConfig, evaluated_detector, get_row, plan_cells
 from ctxnav.reproduce.report import render_report
 from ctxnav.reproduce.results import RESULT_FILE, bootstrap_average, find_results, read_episodes, write_result
 from ctxnav.services.processes import scrape
@@ -36,6 +36,21 @@ def test_the_plan_follows_the_paper_split_and_brings_in_the_rows_it_needs():
     assert cells[2].experiment.seed == 1 and cells[0].frames == 0 and cells[3].frames == 0
     assert get_row("ours_gt_spatial").embedding == "spatial"
     assert plan_cells(ReproduceConfig(only=("ours_grid",)))[0].experiment.model.name == "ours_grid"
+    rows = ("ours_noise_trained", "ours_gt_on_learned")
+    detectors = ReproduceConfig(only=rows, main_seeds=1, detector="learned:d.pt", noise_model="noisy:n.json")
+    cells = plan_cells(detectors)
+    assert [c.name for c in cells] == ["ours_noise_trained/seed0", "ours_gt/seed0", "ours_gt_on_learned/seed0"]
+    noise, gt, gt_on_learned = cells  # trained on: the noise model, ground truth, (Ours (GT)'s weights)
+    assert (noise.experiment.detector, gt.experiment.detector, gt_on_learned.experiment.detector) == (
+        "noisy:n.json", "gt", "gt"
+    )  # fmt: skip
+    tested = [evaluated_detector(c, detectors) for c in cells]
+    assert tested == ["learned:d.pt", "gt", "learned:d.pt"] and gt_on_learned.frames == 0
+    assert "ours_noise_trained" not in {c.row.name for c in plan_cells(ReproduceConfig(detector="learned:d.pt"))}
+    with pytest.raises(ValueError, match="reproduce.noise_model: rows ours_noise_trained need a noise model"):
+        ReproduceConfig(only=("ours_noise_trained",), detector="learned:d.pt")
+    with pytest.raises(ValueError, match="reproduce.noise_model must be noisy:PATH"):
+        ReproduceConfig(noise_model="n.json")
     with pytest.raises(ValueError, match="unknown row 'ours_best'.*ours_gt"):
         ReproduceConfig(only=("ours_best",))
     with pytest.raises(ValueError, match="reproduce.episodes"):
@@ -98,6 +113,20 @@ def test_the_report_renders_with_missing_cells_and_checks_the_orderings(tmp_path
     baseline_gap = next(line for line in text.splitlines() if "above Baseline" in line)
     assert baseline_gap.endswith("| holds |")
     assert "## Failure types" in text and "## How each cell was run" in text
+
+
+def test_the_noise_model_claim_sets_noise_training_against_ground_truth_training(tmp_path):
+    run = tmp_path / "run"
+    fake_result(run / "cells/ours/seed0", "Ours", {"kitchen": 0.5})
+    fake_result(run / "cells/ours_noise_trained/seed0", "Ours (noise-model training; ours)", {"kitchen": 0.45})
+    tested = "Ours (GT) tested with the learned detector (ours)"
+    fake_result(run / "cells/ours_gt_on_learned/seed0", tested, {"kitchen": 0.3})
+    line = next(x for x in render_report(run, tmp_path / "results.md").splitlines() if "noise model beats" in x)
+    assert "trained on ground truth, both tested with the learned detector" in line and line.endswith("| holds |")
+    assert "trained with the learned detector 5" in line  # Ours, about 50%
+    fake_result(run / "cells/ours_gt_on_learned/seed0", tested, {"kitchen": 0.6})
+    line = next(x for x in render_report(run, tmp_path / "results.md").splitlines() if "noise model beats" in x)
+    assert line.endswith("| does not hold |")
 
 
 BUDGET = 100_000  # frames: long enough to be killed in the middle, short enough to finish after the resume

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 
 from ctxnav.context.embeddings import EmbeddingConfig
 from ctxnav.evaluation import PAPER_SPLITS
-from ctxnav.experiment import LEARNED, ExperimentConfig
+from ctxnav.experiment import LEARNED, NOISY, ExperimentConfig
 from ctxnav.models.policies import ModelConfig
 from ctxnav.reproduce.paper import UNSEEN, UNSEEN_TARGETS
 from ctxnav.world.classes import ROOM_TYPES, check_room_type
@@ -39,7 +39,10 @@ class Row:
     weights_from: str | None = None  # the row whose chosen weights this row evaluates
     eval_grid_step: float | None = None  # evaluate at this lattice step (metres) instead of the training one
     splits: tuple[str, ...] = PAPER_SPLITS  # the splits evaluated (the paper's three, or fewer)
-    learned_detector: bool = False  # the grid from the plan's learned detector (`ReproduceConfig.detector`)
+    learned_detector: bool = False  # evaluated with the plan's learned detector (`ReproduceConfig.detector`), and
+    # trained with it unless it trains on the noise model or evaluates another row's weights
+    noise_trained: bool = False  # trained on the detector's noise model (`ReproduceConfig.noise_model`) instead,
+    # at ground-truth speed
 
 
 ROWS: tuple[Row, ...] = (
@@ -50,6 +53,17 @@ ROWS: tuple[Row, ...] = (
     Row("ours", "Ours", "ours", learned_detector=True),
     Row("ours_spatial", "Ours (spatial)", "ours", embedding="spatial", learned_detector=True),
     Row("ours_no_context", "Ours (w/o context)", "ours_no_context", learned_detector=True),
+    # Issue 11's question: does training on a model of the detector's errors, at ground-truth speed, do as
+    # well against the real detector as training with it, and better than training on ground truth
+    # (`ours_gt_on_learned`, below)?
+    Row(
+        "ours_noise_trained",
+        "Ours (noise-model training; ours)",
+        "ours",
+        paper=False,
+        learned_detector=True,
+        noise_trained=True,
+    ),
     Row("ours_gt", "Ours (GT)", "ours", main=True),
     Row("ours_gt_spatial", "Ours (GT & spatial)", "ours", embedding="spatial"),
     Row(
@@ -83,6 +97,15 @@ ROWS: tuple[Row, ...] = (
         eval_grid_step=0.1,
         splits=UNSEEN_SPLITS,
     ),
+    Row(
+        "ours_gt_on_learned",
+        "Ours (GT) tested with the learned detector (ours)",
+        "ours",
+        paper=False,
+        trains=False,
+        weights_from="ours_gt",
+        learned_detector=True,
+    ),
 )
 ROW_NAMES = tuple(r.name for r in ROWS)
 
@@ -110,6 +133,8 @@ class ReproduceConfig:
     zenoh_port: int = 7447  # the cells' learner endpoint on 127.0.0.1
     metrics_port: int = 9100  # the cells' learner /metrics (evaluator +2, actors +10): move it beside another cluster
     detector: str | None = None  # "learned:PATH": the detector of the Ours rows (without it they are left out)
+    noise_model: str | None = None  # "noisy:PATH": a `ctxnav detector fit-noise` model of that detector, for the
+    # noise-trained row (without it that row is left out)
 
     def __post_init__(self) -> None:
         for name in ("budget_frames", "seeds", "main_seeds", "episodes", "evaluations"):
@@ -123,9 +148,14 @@ class ReproduceConfig:
             raise ValueError("reproduce.rooms must name at least one room type")
         if self.detector is not None and not self.detector.startswith(LEARNED):
             raise ValueError(f"reproduce.detector must be learned:PATH, got {self.detector!r}")
+        if self.noise_model is not None and not self.noise_model.startswith(NOISY):
+            raise ValueError(f"reproduce.noise_model must be noisy:PATH, got {self.noise_model!r}")
         needing = [name for name in self.only if get_row(name).learned_detector]
         if needing and self.detector is None:
             raise ValueError(f"reproduce.detector: rows {', '.join(needing)} need a learned detector (learned:PATH)")
+        needing = [name for name in self.only if get_row(name).noise_trained]
+        if needing and self.noise_model is None:
+            raise ValueError(f"reproduce.noise_model: rows {', '.join(needing)} need a noise model (noisy:PATH)")
 
     @property
     def eval_every_frames(self) -> int:
@@ -166,8 +196,19 @@ def cell_experiment(
         embedding=replace(EmbeddingConfig(), name=row.embedding, cache_dir=base.embedding.cache_dir),
         learner=replace(base.learner, total_frames=config.budget_frames),
         seed=seed,
-        detector=config.detector if row.learned_detector else "gt",
+        detector=config.noise_model if row.noise_trained else config.detector if row.learned_detector else "gt",
     )
+
+
+def has_detectors(row: Row, config: ReproduceConfig) -> bool:
+    """Whether the plan names the detector (and noise model) the row needs."""
+    return not (row.learned_detector and config.detector is None or row.noise_trained and config.noise_model is None)
+
+
+def evaluated_detector(cell: Cell, config: ReproduceConfig) -> str:
+    """The detector a cell is evaluated with: the plan's learned one for the rows that need it (whatever
+    their weights trained on), else the one it trained with."""
+    return config.detector if cell.row.learned_detector else cell.experiment.detector
 
 
 def plan_cells(config: ReproduceConfig, base: ExperimentConfig | None = None) -> list[Cell]:
@@ -179,7 +220,7 @@ def plan_cells(config: ReproduceConfig, base: ExperimentConfig | None = None) ->
             wanted.add(source)
     cells = []
     for row in ROWS:
-        if row.name not in wanted or (row.learned_detector and config.detector is None):
+        if row.name not in wanted or not has_detectors(row, config):
             continue  # rows of a learned detector need one (`__post_init__` refuses naming them without it)
         source = get_row(row.weights_from) if row.weights_from else row  # whose weights (and seeds)
         seeds = 1 if row.model == "random" else max(config.seeds, config.main_seeds if source.main else 1)

@@ -345,6 +345,22 @@ def _detector_cost(get):
     return ("; ".join(parts), all(holds)) if parts else None
 
 
+def _noise_training(get):
+    """Noise-model training against the real detector: above ground-truth training, near real-detector training."""
+    noise = get("Ours (noise-model training; ours)", UNSEEN, "done")
+    on_gt = get("Ours (GT) tested with the learned detector (ours)", UNSEEN, "done")
+    if noise is None or on_gt is None:
+        return None
+    learned = get("Ours", UNSEEN, "done")
+    text = (
+        f"{noise.average[1]:.1f}% trained on the noise model vs {on_gt.average[1]:.1f}% trained on ground truth,"
+        f" both tested with the learned detector"
+    )
+    if learned is not None:
+        text += f"; trained with the learned detector {learned.average[1]:.1f}%"
+    return text, noise.average[1] > on_gt.average[1]
+
+
 CLAIMS = (
     Claim("Ours (GT) above Baseline by >= 20 points of success on unseen scenes (paper 55.9 vs 17.2)",
           _gap("Ours (GT)", "Baseline", 20)),
@@ -364,6 +380,8 @@ CLAIMS = (
           _depth("ours_grid + depth (ours)", "ours_grid (ours, not the paper's)")),
     Claim("A learned detector costs success: Ours (GT) above Ours (the authors' logs: 56.3 vs 48.2 on unseen"
           " scenes, 47.1 vs 34.8 on unseen objects: 8 and 12 points)", _detector_cost),
+    Claim("Training on the detector's noise model beats training on ground truth, tested with the learned"
+          " detector (ours: issue 11's noise model)", _noise_training),
     Claim("Goal of the issue (our world): Ours (GT) success >= 60% and SPL >= 25 (paper 55.9 / 18.9)", _goal),
 )  # fmt: skip
 
