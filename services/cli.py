@@ -193,11 +193,12 @@ def cmd_precompute(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from ctxnav.benchmarks import detector, learning, pool, states, world
+    from ctxnav.benchmarks import detector, evaluation, learning, pool, states, world
     from ctxnav.services import soak, startup, throughput
     from ctxnav.storage import write_json
 
     suites = {"world": world, "states": states, "pool": pool, "learning": learning, "detector": detector}
+    suites |= {"evaluation": evaluation}
     suites |= {"throughput": throughput, "startup": startup, "soak": soak}
     suite = suites[args.suite]
     options = {"model": args.model} if args.suite in ("throughput", "soak") else {}
@@ -444,14 +445,15 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "suite",
-        choices=["world", "states", "pool", "learning", "throughput", "startup", "detector", "soak"],
+        choices=["world", "states", "pool", "learning", "throughput", "startup", "detector", "soak", "evaluation"],
         help="world: scenes, renders, steps, cache; states: the box pass's cost and its agreement with 400x300"
         " renders; pool: an actor's memory rotating through 1,000 scenes per room type;"
         " learning: context grid, policy inference, learner updates; startup: the main command on an"
         " empty cache, seconds to the first learned frames;"
         " throughput: the learner and actors as processes; detector: the learned detector's inference,"
         " training step and scene labelling times; soak: the cluster under scheduled kill -9s against an"
-        " undisturbed run (throughput retained, updates lost per learner kill, versions monotonic)",
+        " undisturbed run (throughput retained, updates lost per learner kill, versions monotonic);"
+        " evaluation: a full evaluation on one process and on every core, with the figures checked equal",
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
     p.add_argument("--model", default="ours_grid", help="throughput and soak: the policy the cluster runs")
