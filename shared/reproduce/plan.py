@@ -202,7 +202,8 @@ def cell_experiment(
 
 def has_detectors(row: Row, config: ReproduceConfig) -> bool:
     """Whether the plan names the detector (and noise model) the row needs."""
-    return not (row.learned_detector and config.detector is None or row.noise_trained and config.noise_model is None)
+    missing_detector = row.learned_detector and config.detector is None
+    return not (missing_detector or (row.noise_trained and config.noise_model is None))
 
 
 def evaluated_detector(cell: Cell, config: ReproduceConfig) -> str:
