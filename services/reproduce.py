@@ -109,15 +109,17 @@ class PlanRunner:
         for cell in self.cells:
             if (cell_folder(self.config, cell) / RESULT_FILE).exists():
                 continue
-            exp = self._evaluated_experiment(cell)
-            scene_sets = {SPLITS[split][0] for split in cell.row.splits}
+            # Evaluated with one experiment, trained with another where the detector or lattice differs
+            # (a noise-trained row labels no scene it only trains on).
+            uses = [(self._evaluated_experiment(cell), {SPLITS[split][0] for split in cell.row.splits})]
             if cell.row.trains:
-                scene_sets |= {"train", "validation"}  # trained on; weights chosen on
-            scenes = {scene for which in sorted(scene_sets) for scene in exp.scene_ids(which)}
-            if exp.model.spec.features:
-                features.setdefault((exp.world, exp.features), (exp, set()))[1].update(scenes)
-            if exp.detector.startswith(LEARNED):
-                detections.setdefault((exp.world, exp.detector), set()).update(scenes)
+                uses.append((cell.experiment, {"train", "validation"}))  # trained on; weights chosen on
+            for exp, scene_sets in uses:
+                scenes = {scene for which in sorted(scene_sets) for scene in exp.scene_ids(which)}
+                if exp.model.spec.features:
+                    features.setdefault((exp.world, exp.features), (exp, set()))[1].update(scenes)
+                if exp.detector.startswith(LEARNED):
+                    detections.setdefault((exp.world, exp.detector), set()).update(scenes)
         workers = os.cpu_count() or 1
         for exp, scenes in features.values():
             computed = precompute_features(sorted(scenes), exp.world, exp.features, workers=workers)

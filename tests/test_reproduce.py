@@ -57,6 +57,23 @@ def test_the_plan_follows_the_paper_split_and_brings_in_the_rows_it_needs():
         ReproduceConfig(episodes=0)
 
 
+def test_a_noise_trained_row_labels_with_the_detector_only_the_scenes_it_is_evaluated_on(tmp_path, monkeypatch):
+    """It trains on the noise model: its validation scenes (weights chosen there) need no detector pass."""
+    from ctxnav.experiment import ExperimentConfig
+    from ctxnav.services import reproduce
+
+    labelled = []
+    monkeypatch.setattr(reproduce, "precompute_features", lambda scenes, *a, **k: 0)
+    monkeypatch.setattr(reproduce, "precompute_detections", lambda scenes, *a, **k: labelled.extend(scenes) or 0)
+    config = ReproduceConfig(
+        only=("ours_noise_trained",), rooms=("bathroom",), detector="learned:d.pt", noise_model="noisy:n.json",
+        run_dir=str(tmp_path),
+    )  # fmt: skip
+    reproduce.PlanRunner(config, ExperimentConfig(), "test")._precompute_inputs()
+    indices = {index for _, index in labelled}
+    assert indices == set(range(10)) | set(range(25, 30))  # the known scenes (train) and the test scenes
+
+
 def test_the_bootstrap_interval_on_known_data():
     rng = np.random.default_rng(1)
     n = 4000
