@@ -103,6 +103,11 @@ def test_training_resumes_where_it_stopped_to_the_same_weights(frames, tmp_path)
     resumed.train()
     for a, b in zip(straight.model.state_dict().values(), resumed.model.state_dict().values()):
         assert torch.equal(a, b)
+    # a run extended past the steps it was planned for says so: its cosine schedule restarted at step 3
+    saved = torch.load(tmp_path / "resumed" / CHECKPOINT_FILE, weights_only=True)["train"]
+    assert saved["schedule"] == [[0, 3], [3, 6]] and straight.schedule == [[0, 6]]
+    again = DetectorTrainer(tiny_training(steps=6), [frames], tmp_path / "resumed")
+    assert again.schedule == [[0, 3], [3, 6]]  # resuming with the same count adds nothing
 
 
 def test_detections_cache_and_reload_to_the_same_grid(frames, small_world, tmp_path):

@@ -13,7 +13,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -149,6 +149,9 @@ class DetectorTrainer:
         self.step = 0
         self.score_threshold: float | None = None  # chosen after training (best F1 on the train frames)
         self.losses: list[dict] = []  # (step, loss parts) at each progress line: the learning curve
+        # [from_step, steps] of each schedule the run followed: resuming with another `steps` recomputes the
+        # cosine over the new count from the step reached (a warm restart), which the file must say
+        self.schedule: list[list[int]] = [[0, config.steps]]
         if self.path.exists():
             self._resume()
 
@@ -216,7 +219,7 @@ class DetectorTrainer:
             "format_version": FORMAT_VERSION,
             "detector": asdict(self.config.detector),
             "classes": list(CLASS_NAMES),  # what each heat map means: a file for another class table is refused
-            "train": {"steps": self.config.steps, "seed": self.config.seed},
+            "train": {"steps": self.config.steps, "seed": self.config.seed, "schedule": self.schedule},
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "step": self.step,
@@ -235,6 +238,17 @@ class DetectorTrainer:
         self.step = int(state["step"])
         self.score_threshold = state.get("score_threshold")
         self.losses = list(state["losses"])
+        saved = state["train"]
+        self.schedule = [list(map(int, seg)) for seg in saved.get("schedule", [[0, saved["steps"]]])]
+        if self.schedule[-1][1] != self.config.steps:
+            before = _learning_rate(replace(self.config, steps=self.schedule[-1][1]), self.step)
+            after = _learning_rate(self.config, self.step)
+            log.warning(
+                "%s was training for %d steps, now for %d: the cosine schedule restarts at step %d "
+                "(learning rate %.2g -> %.2g), which the file records",
+                self.path, self.schedule[-1][1], self.config.steps, self.step, before, after,
+            )  # fmt: skip
+            self.schedule.append([self.step, self.config.steps])
         self.rng.bit_generator.state = json.loads(state["rng"])
         torch.set_rng_state(state["torch_rng"])
         log.info("resumed detector training from %s at step %d", self.path, self.step)
