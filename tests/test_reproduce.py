@@ -112,10 +112,11 @@ def test_the_report_renders_with_missing_cells_and_checks_the_orderings(tmp_path
     fake_result(run / "cells/ours_gt/seed0", "Ours (GT)", {"kitchen": 0.8, "bedroom": 0.6})
     fake_result(run / "cells/ours_gt/seed1", "Ours (GT)", {"kitchen": 0.7, "bedroom": 0.7}, seed=1)
     fake_result(run / "cells/baseline/seed0", "Baseline", {"kitchen": 0.2, "bedroom": 0.1})
+    fake_result(run / "cells/ours_gt_lstm/seed0", "Ours (LSTM_3layers)", {"kitchen": 0.75, "bedroom": 0.7})
     fake_result(run / "external/detector", "Ours (learned detector; ours)", {"kitchen": 0.5})  # another command's row
     (run / "cells/gcn/seed0").mkdir(parents=True)
     (run / "cells/gcn/seed0" / RESULT_FILE).write_text("{not json")  # a cell that broke: skipped, not fatal
-    assert len(find_results(run)) == 4
+    assert len(find_results(run)) == 5
     assert read_episodes(run / "cells/baseline/seed0", "unseen_scenes_known_targets", "no_done") is None
     text = render_report(run, tmp_path / "docs" / "results.md")
     table = text.split("### Unknown scenes & known objects")[1].split("###")[0]
@@ -129,6 +130,8 @@ def test_the_report_renders_with_missing_cells_and_checks_the_orderings(tmp_path
     assert "| Ours (GT) above Baseline by >= 20 points" in text and "holds" in text and "not run" in text
     baseline_gap = next(line for line in text.splitlines() if "above Baseline" in line)
     assert baseline_gap.endswith("| holds |")
+    lstm = next(line for line in text.splitlines() if "above three LSTM layers" in line)
+    assert "vs Ours (LSTM_3layers) 7" in lstm and lstm.endswith("| does not hold |")  # drawn at 72.5%, Ours (GT) 70
     assert "## Failure types" in text and "## How each cell was run" in text
 
 

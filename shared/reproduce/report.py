@@ -371,6 +371,8 @@ CLAIMS = (
     Claim("Known scenes far easier than unseen ones for Ours (GT) (paper 95.7 vs 55.9)",
           lambda get: _gap_splits(get)),
     Claim("Without the Done signal success rises (paper Ours (GT) 71.8 vs 55.9)", _no_done_easier),
+    Claim("The frame stack above three LSTM layers: Ours (GT) above Ours (LSTM_3layers) on unseen scenes (paper"
+          " 55.9 vs 45.3)", _gap("Ours (GT)", "Ours (LSTM_3layers)", 0)),
     Claim("Trained at 0.5 m, success falls at finer steps (paper 55.9 > 45.4 > 39.9)", _discretisation),
     Claim("Ours (GT & spatial) about Ours (GT) (paper 58.5 vs 55.9)",
           _gap("Ours (GT & spatial)", "Ours (GT)", -5)),
