@@ -26,6 +26,9 @@ VARIANTS = {  # name: what differs from the default DetectorConfig
     "input 0.8": {"input_scale": 0.8},
     "narrow": {"widths": (16, 24, 48, 96, 160), "head_width": 48},
     "wide": {"widths": (24, 48, 96, 160, 256), "head_width": 96},
+    # CenterNet's own stride, for the small classes (4x the heat-map cells: 96x72 at 384x288)
+    "stride 4": {"output_stride": 4},
+    "stride 4, head 32": {"output_stride": 4, "head_width": 32},
 }
 
 
@@ -127,10 +130,10 @@ def run(quick: bool = False) -> dict:
 def table(result: dict) -> str:
     w, h = result["frame"]
     lines = [f"detector inference on one thread, {w}x{h} frames (goal: at most 15 ms a 400x300 frame)", ""]
-    lines.append(f"{'variant':<10} {'params':>8} {'input':>9} {'ms (batch 1)':>13} {'ms/frame (batch 32)':>20}")
+    lines.append(f"{'variant':<17} {'params':>8} {'input':>9} {'ms (batch 1)':>13} {'ms/frame (batch 32)':>20}")
     for name, r in result["inference"].items():
         size = f"{r['input'][0]}x{r['input'][1]}"
-        lines.append(f"{name:<10} {r['parameters']:>8} {size:>9} {r['ms_batch1']:>13.1f} {r['ms_batch32']:>20.1f}")
+        lines.append(f"{name:<17} {r['parameters']:>8} {size:>9} {r['ms_batch1']:>13.1f} {r['ms_batch32']:>20.1f}")
     t = result["training"]
     bf16 = f"{t['bfloat16_ms']:.1f}" if t["bfloat16_ms"] is not None else "n/a (no bfloat16 hardware)"
     lines += [
