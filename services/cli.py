@@ -192,6 +192,23 @@ def cmd_precompute(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_context(args: argparse.Namespace) -> int:
+    """How much the grid's values say about where the target is (ctxnav.context.informativeness)."""
+    from ctxnav.context.embeddings import EmbeddingConfig, load_embedding
+    from ctxnav.context.informativeness import measure_splits, table
+    from ctxnav.storage import write_json
+
+    if args.permutations < 1:
+        raise ValueError(f"--permutations must be >= 1, got {args.permutations}")
+    tables = {name: load_embedding(EmbeddingConfig(name=name)).cosine for name in args.embeddings}
+    rows = measure_splits(args.splits, args.rooms, _world_config(args), tables, args.permutations)
+    print(table(rows))
+    if args.json:
+        write_json(args.json, {"permutations": args.permutations, "rows": rows})
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from ctxnav.benchmarks import detector, evaluation, learning, pool, states, world
     from ctxnav.services import soak, startup, throughput
@@ -442,6 +459,24 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
     _add_world_args(p)
 
 
+def _context_args(p: argparse.ArgumentParser) -> None:
+    from ctxnav.evaluation import PAPER_SPLITS, SPLITS
+
+    p.add_argument("--splits", nargs="+", choices=list(SPLITS), default=list(PAPER_SPLITS))
+    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
+    p.add_argument(
+        "--embeddings",
+        nargs="+",
+        choices=[n for n in EMBEDDING_NAMES if n != "vectors"],
+        default=["semantic", "spatial", "spatial_table"],
+    )
+    p.add_argument(
+        "--permutations", type=int, default=20, help="class-shuffled cosine tables whose mean is the null figure"
+    )
+    p.add_argument("--json", metavar="PATH", help="also write the rows as JSON")
+    _add_world_args(p)
+
+
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "suite",
@@ -688,6 +723,12 @@ COMMANDS = {
     "scene": ("preview a scene (image) and/or summarise it (JSON)", _scene_args, cmd_scene),
     "precompute": ("render scenes' states into the disk cache, in parallel", _precompute_args, cmd_precompute),
     "bench": ("benchmarks: print a table, optionally write JSON", _bench_args, cmd_bench),
+    "context": (
+        "how much the context grid says about where the target is in this world's scenes, against"
+        " class-shuffled cosines (a diagnostic of the world and the embeddings; no policy)",
+        _context_args,
+        cmd_context,
+    ),
     "train": (
         "train a policy in this one process (acting and learning alternate: for debugging and small runs;"
         " the distributed run is `ctxnav cluster`)",
