@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 import torch
 
+from ctxnav.models import features as features_module
 from ctxnav.models.efficientnet_lite import EfficientNetLite0
 from ctxnav.models.features import (
     FeatureConfig,
     FeatureExtractor,
     features_path,
+    partial_path,
     precompute_features,
     scene_features,
 )
@@ -255,6 +257,49 @@ def test_corrupt_cache_is_reported_and_rebuilt(memo_scene, small, reference, tmp
     assert sum(network_frames) == memo_scene.num_states and np.array_equal(rebuilt, reference)
     network_frames.clear()
     assert np.array_equal(scene_features(memo_scene, small, tmp_path), reference) and network_frames == []
+
+
+def test_a_killed_scene_goes_on_from_its_partial_file(
+    memo_scene, small, reference, tmp_path, network_frames, monkeypatch
+):
+    """Killed in its fourth batch, a scene keeps the three batches saved before; the next call computes
+    only the rest, to the same features, and removes the partial file."""
+    monkeypatch.setattr(features_module, "PARTIAL_SECONDS", 0.0)  # save after every batch
+    original = FeatureExtractor.__call__
+    batches = []
+
+    def killed_in_the_fourth(self, rgb):
+        batches.append(len(rgb))
+        if len(batches) == 4:
+            raise KeyboardInterrupt
+        return original(self, rgb)
+
+    monkeypatch.setattr(FeatureExtractor, "__call__", killed_in_the_fourth)
+    with pytest.raises(KeyboardInterrupt):
+        scene_features(memo_scene, small, tmp_path)
+    path = features_path(tmp_path, memo_scene, small)
+    partial = partial_path(path)
+    assert not path.exists() and len(np.load(partial)["features"]) == 3 * small.config.batch_size
+    monkeypatch.setattr(FeatureExtractor, "__call__", original)
+    network_frames.clear()
+    updates = Updates()
+    resumed = scene_features(memo_scene, small, tmp_path, updates)
+    assert sum(network_frames) == memo_scene.num_states - 3 * small.config.batch_size
+    assert sum(updates.sizes) == memo_scene.num_states  # the progress line counts the saved states too
+    assert np.array_equal(resumed, reference) and path.exists() and not partial.exists()
+
+
+def test_an_unusable_partial_file_is_reported_and_the_scene_starts_over(
+    memo_scene, small, reference, tmp_path, network_frames, caplog
+):
+    partial = partial_path(features_path(tmp_path, memo_scene, small))
+    partial.write_bytes(b"not features")
+    network_frames.clear()
+    with caplog.at_level(logging.WARNING):
+        rebuilt = scene_features(memo_scene, small, tmp_path)
+    assert "ignoring partial features" in caplog.text
+    assert sum(network_frames) == memo_scene.num_states and np.array_equal(rebuilt, reference)
+    assert not partial.exists()
 
 
 def test_precompute_features_fills_the_cache_in_parallel_with_the_same_features(

@@ -14,6 +14,7 @@ import contextlib
 import hashlib
 import importlib.resources
 import logging
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,9 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 FEATURES_FORMAT = 1  # bump when the cache file layout or the way features are computed changes
+# A scene still being computed is saved this often (`.partial.npz` beside the cache file), so a killed
+# precompute loses at most this much of it: at 0.1 m a scene has about 30,000 states, half an hour's work.
+PARTIAL_SECONDS = 60.0
 
 
 @dataclass(frozen=True)
@@ -166,14 +170,54 @@ def _load(path: Path, meta: dict, shape: tuple[int, int]) -> np.ndarray:
     return features
 
 
-def _compute(scene: Scene, extractor: FeatureExtractor, progress: Progress | None) -> np.ndarray:
+def partial_path(path: Path) -> Path:
+    """Where the features of a scene in progress are kept until it is done (`PARTIAL_SECONDS`)."""
+    return path.with_name(path.name.removesuffix(".npz") + ".partial.npz")
+
+
+def _load_partial(partial: Path, meta: dict, shape: tuple[int, int]) -> np.ndarray:
+    """The states done so far (a prefix of `shape`'s rows); empty if there is no usable partial file."""
+    if not partial.exists():
+        return np.empty((0, shape[1]), np.float16)
+    try:
+        done = read_npz(partial, meta, ("features",))["features"]
+        if done.shape[0] > shape[0] or done.shape[1:] != shape[1:] or done.dtype != np.float16:
+            raise CacheError(f"{partial} holds {done.shape} {done.dtype} features, not a prefix of {shape} float16")
+        if not np.isfinite(done).all():
+            raise CacheError(f"{partial} holds non-finite features")
+        return done
+    except CacheError as e:
+        log.warning("ignoring partial features: %s; the scene starts over", e)
+        partial.unlink(missing_ok=True)
+        return np.empty((0, shape[1]), np.float16)
+
+
+def _compute(
+    scene: Scene,
+    extractor: FeatureExtractor,
+    progress: Progress | None,
+    partial: tuple[Path, dict] | None = None,
+) -> np.ndarray:
+    """Every state's features; with `partial` = (path, key) it starts from the states saved there and
+    saves what it has every `PARTIAL_SECONDS`."""
     out = np.empty((scene.num_states, extractor.dim), np.float16)
+    start = 0
+    if partial is not None:
+        done = _load_partial(*partial, out.shape)
+        start = len(done)
+        out[:start] = done
+        if progress is not None and start:
+            progress.update(start)
+    saved = time.monotonic()
     step = extractor.config.batch_size
-    for a in range(0, scene.num_states, step):
+    for a in range(start, scene.num_states, step):
         states = range(a, min(a + step, scene.num_states))
         out[a : states.stop] = extractor(np.stack([scene.rgb(s) for s in states]))
         if progress is not None:
             progress.update(len(states))
+        if partial is not None and states.stop < scene.num_states and time.monotonic() - saved >= PARTIAL_SECONDS:
+            write_npz(partial[0], partial[1], {"features": out[: states.stop]})
+            saved = time.monotonic()
     return out
 
 
@@ -184,7 +228,8 @@ def scene_features(
 
     With a `cache_dir` (e.g. `ctxnav.world.cache.default_cache_dir()`) they are loaded from there
     when a valid file exists, else computed (rendering each state once) and saved; a corrupt or
-    foreign file is logged, removed and rebuilt. With None nothing touches the disk. `progress`
+    foreign file is logged, removed and rebuilt. A scene in progress is saved every `PARTIAL_SECONDS`
+    (`partial_path`), and a later call goes on from there. With None nothing touches the disk. `progress`
     (a `ctxnav.progress.Progress`) is told about each batch. float16 halves the file and memory;
     its 3 significant digits are ample for features that feed a learned linear layer.
     """
@@ -198,8 +243,10 @@ def scene_features(
         except CacheError as e:
             log.warning("ignoring feature cache: %s; it will be rebuilt", e)
             path.unlink(missing_ok=True)
-    features = _compute(scene, extractor, progress)
+    partial = partial_path(path)
+    features = _compute(scene, extractor, progress, (partial, meta))
     write_npz(path, meta, {"features": features})
+    partial.unlink(missing_ok=True)
     return features
 
 
