@@ -462,13 +462,16 @@ def _precompute_args(p: argparse.ArgumentParser) -> None:
 def _context_args(p: argparse.ArgumentParser) -> None:
     from ctxnav.evaluation import PAPER_SPLITS, SPLITS
 
-    p.add_argument("--splits", nargs="+", choices=list(SPLITS), default=list(PAPER_SPLITS))
-    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES))
+    p.add_argument(
+        "--splits", nargs="+", choices=list(SPLITS), default=list(PAPER_SPLITS), help="default: the paper's three"
+    )
+    p.add_argument("--rooms", nargs="+", choices=ROOM_TYPES, default=list(ROOM_TYPES), help="default: all four")
     p.add_argument(
         "--embeddings",
         nargs="+",
         choices=[n for n in EMBEDDING_NAMES if n != "vectors"],
         default=["semantic", "spatial", "spatial_table"],
+        help="the cosine tables measured (an oracle table that knows each room is always added)",
     )
     p.add_argument(
         "--permutations", type=int, default=20, help="class-shuffled cosine tables whose mean is the null figure"
