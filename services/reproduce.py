@@ -25,7 +25,17 @@ from pathlib import Path
 import torch
 
 from ctxnav.config import merge, to_dict
-from ctxnav.evaluation import BEST_FILE, SPLITS, VALIDATION, BestWeights, EvalConfig, EvaluationSuite, write_reports
+from ctxnav.evaluation import (
+    BEST_FILE,
+    SPLITS,
+    VALIDATION,
+    BestWeights,
+    EvalConfig,
+    EvaluationSuite,
+    RunStore,
+    evaluation_key,
+    write_reports,
+)
 from ctxnav.experiment import LEARNED, ExperimentConfig, make_model
 from ctxnav.learning.chance import random_policy_expectation
 from ctxnav.learning.checkpoint import Checkpoint, CheckpointDir, read_checkpoint
@@ -215,17 +225,19 @@ class PlanRunner:
         model = make_model(experiment)
         if checkpoint is not None:
             model.load_state_dict(checkpoint.model)
-        suite = EvaluationSuite(
-            experiment,
-            EvalConfig(
-                episodes_per_pair=self.config.episodes, splits=cell.row.splits, seed=0, workers=os.cpu_count() or 1
-            ),
+        eval_config = EvalConfig(
+            episodes_per_pair=self.config.episodes, splits=cell.row.splits, seed=0, workers=os.cpu_count() or 1
         )  # the cell's training is over: its final evaluation has every core
+        suite = EvaluationSuite(experiment, eval_config)
+        # each finished split and mode is kept, so a killed evaluation goes on from there
+        parts = RunStore(folder / "final" / "runs", evaluation_key(model, experiment, eval_config))
         print(f"cell {k} of {len(self.cells)} ({cell.name}): evaluating {cell.row.label},"
               f" {self.config.episodes} episodes per scene and target", file=sys.stderr)  # fmt: skip
         start = time.monotonic()
         played: Played = {}
-        results = suite.evaluate(model, folder / "final" / "pictures", progress_seconds=10.0, played=played)
+        results = suite.evaluate(
+            model, folder / "final" / "pictures", progress_seconds=10.0, played=played, parts=parts
+        )
         eval_seconds = time.monotonic() - start
         version, weights_frames = (checkpoint.version, checkpoint.frames) if checkpoint else (0, 0)
         write_reports(folder / "final", version, weights_frames, results, cell.row.label)
@@ -245,7 +257,8 @@ class PlanRunner:
             "weights_version": version,
             "weights_frames": weights_frames,
             "train_seconds": train_seconds,
-            "eval_seconds": eval_seconds,
+            "eval_seconds": eval_seconds,  # of the last start: runs saved by an earlier one are not counted
+            "eval_runs_resumed": parts.loaded,
             "frames_per_second": frames / train_seconds if train_seconds > 0 else 0.0,
             "episodes_per_pair": self.config.episodes,
             "machine": machine(),

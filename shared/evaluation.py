@@ -20,12 +20,14 @@ on the validation scenes, the best weights so far (`best.pt`, a weights-only che
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import multiprocessing as mp
 import threading
 import time
-from dataclasses import dataclass, replace
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +50,7 @@ from ctxnav.learning.measures import MEASURES, summarize
 from ctxnav.learning.plots import Line, curve_image, grid_figure, trajectory_map
 from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.progress import Progress
-from ctxnav.storage import append_line, write_image, write_text
+from ctxnav.storage import append_line, key_text, write_image, write_json, write_text
 from ctxnav.world.scene import Scene
 from ctxnav.world.task import SearchEpisode
 
@@ -98,6 +100,50 @@ class EvalConfig:
             raise ValueError(f"eval.workers must be >= 1, got {self.workers}")
 
 
+def evaluation_key(model: nn.Module, experiment: ExperimentConfig, config: EvalConfig) -> dict:
+    """What decides an evaluation's episodes and how they play out: the weights (a digest of every
+    tensor), the experiment, and the episode settings (not the workers or pictures, which change nothing)."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    episodes = {k: v for k, v in to_dict(config).items() if k not in ("workers", "pictures", "splits", "done_modes")}
+    return {"weights_sha256": digest.hexdigest(), "experiment": to_dict(experiment), "episodes": episodes}
+
+
+class RunStore:
+    """Finished split-and-mode runs of one evaluation, a JSON file each in `folder`, keyed by `key`
+    (`evaluation_key`), so a run saved for other weights or settings is never taken for this one."""
+
+    def __init__(self, folder: str | Path, key: dict) -> None:
+        self.folder = Path(folder)
+        self.key = key_text(key)
+        self.loaded = 0  # runs taken from the folder rather than played
+
+    def _path(self, split: str, done: bool) -> Path:
+        return self.folder / f"{split}-{'done' if done else 'no_done'}.json"
+
+    def load(self, split: str, done: bool) -> list[EpisodeStats] | None:
+        """The run's episodes if saved for this key; None if not saved, for another key, or unreadable."""
+        path = self._path(split, done)
+        if not path.exists():
+            return None
+        try:
+            data = json.loads(path.read_text())
+            if data["key"] != self.key:
+                log.warning("%s was saved for other weights or settings: it will be played again", path)
+                return None
+            stats = [EpisodeStats(**episode) for episode in data["episodes"]]
+            self.loaded += 1
+            return stats
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            log.warning("ignoring saved evaluation run %s (%s: %s): it will be played again", path, type(e).__name__, e)
+            return None
+
+    def save(self, split: str, done: bool, stats: list[EpisodeStats]) -> None:
+        write_json(self._path(split, done), {"key": self.key, "episodes": [asdict(e) for e in stats]})
+
+
 class EvaluationSuite:
     """Scenes and inputs for every split, built once; `evaluate(model)` runs them all."""
 
@@ -141,6 +187,7 @@ class EvaluationSuite:
         progress_seconds: float | None = None,
         stop: threading.Event | None = None,
         played: dict[str, dict[str, list[EpisodeStats]]] | None = None,
+        parts: RunStore | None = None,
     ) -> dict:
         """{split: {"done" | "no_done": summary}} over the configured splits and modes.
 
@@ -148,15 +195,24 @@ class EvaluationSuite:
         often on stderr: a full evaluation takes minutes. `stop` set meanwhile raises `Stopped`.
         `played`, if given, receives every finished episode as {split: {mode: [EpisodeStats]}}
         (the reproduction's bootstrap intervals are over episodes). With `config.workers` > 1 the
-        split-and-mode runs play in that many processes, to the same figures."""
+        split-and-mode runs play in that many processes, to the same figures. With `parts`, each
+        split-and-mode run is saved there as it finishes and one saved before is not played again:
+        a killed evaluation goes on from its finished runs."""
         cfg = self.config
         runs = [(split, done) for split in cfg.splits for done in cfg.done_modes]
-        if cfg.workers > 1 and len(runs) > 1:
+        played_runs = {run: stats for run in runs if parts is not None and (stats := parts.load(*run)) is not None}
+        todo = [run for run in runs if run not in played_runs]
+        finished = (lambda run, stats: parts.save(*run, stats)) if parts is not None else (lambda run, stats: None)
+        if cfg.workers > 1 and len(todo) > 1:
             if stop is not None:
                 raise ValueError("eval.workers > 1 cannot be stopped mid-evaluation: use one worker")
-            played_runs = self._in_workers(model, runs, out_dir, tag, progress_seconds)
+            for run, stats in self._in_workers(model, todo, out_dir, tag, progress_seconds):
+                played_runs[run] = stats
+                finished(run, stats)
         else:
-            played_runs = {run: self._play(model, *run, out_dir, tag, progress_seconds, stop) for run in runs}
+            for run in todo:
+                played_runs[run] = self._play(model, *run, out_dir, tag, progress_seconds, stop)
+                finished(run, played_runs[run])
         results: dict[str, dict] = {}
         for split, done in runs:
             mode = "done" if done else "no_done"
@@ -205,16 +261,16 @@ class EvaluationSuite:
 
     def _in_workers(
         self, model: nn.Module, runs: list[tuple[str, bool]], out_dir, tag: str, progress_seconds: float | None
-    ) -> dict[tuple[str, bool], list[EpisodeStats]]:
+    ) -> Iterator[tuple[tuple[str, bool], list[EpisodeStats]]]:
         """The runs on `workers` spawned processes, each with its own copy of the model and of the scenes it
-        needs; the runs without Done (up to 300 steps an episode) first, so the last to finish is short.
-        Each run is seeded on its own, so it plays exactly as it would in this process."""
+        needs, yielded as each finishes; the runs without Done (up to 300 steps an episode) first, so the
+        last to finish is short. Each run is seeded on its own, so it plays exactly as it would here."""
         ordered = sorted(runs, key=lambda run: run[1])
         state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
         setup = (self.experiment, self.config, state)
         jobs = [(split, done, out_dir, tag, progress_seconds) for split, done in ordered]
         with mp.get_context("spawn").Pool(min(self.config.workers, len(jobs)), _start_worker, setup) as pool:
-            return dict(pool.imap_unordered(_worker_play, jobs))
+            yield from pool.imap_unordered(_worker_play, jobs)
 
     def _pictures(self, out: Path, name: str, episodes, inputs: AgentInputs) -> None:
         out.mkdir(parents=True, exist_ok=True)

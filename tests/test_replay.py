@@ -14,7 +14,7 @@ import imageio.v3 as iio
 import pytest
 
 from ctxnav.config import from_dict, load_config_file, to_dict
-from ctxnav.evaluation import EvalConfig, EvaluationSuite
+from ctxnav.evaluation import EvalConfig, EvaluationSuite, RunStore, evaluation_key
 from ctxnav.experiment import ExperimentConfig, make_model
 from ctxnav.learning.checkpoint import Checkpoint, read_checkpoint, write_checkpoint
 from ctxnav.models.policies import ModelConfig
@@ -58,7 +58,7 @@ def run(tmp_path_factory):
     return folder, config, checkpoint, recording
 
 
-def test_two_evaluation_workers_play_the_episodes_that_one_plays(run, tmp_path):
+def test_two_evaluation_workers_play_the_episodes_that_one_plays(run, tmp_path, monkeypatch):
     """The reproduction's final evaluation plays its split-and-mode runs on every core: the figures, the
     episodes (in the order they ended) and the pictures must be those of one process."""
     _, _, path, _ = run
@@ -70,12 +70,70 @@ def test_two_evaluation_workers_play_the_episodes_that_one_plays(run, tmp_path):
     for workers in (1, 2):
         config = EvalConfig(episodes_per_pair=2, splits=(UNSEEN, UNSEEN_TARGETS), workers=workers, pictures=1)
         played = {}
-        results = EvaluationSuite(experiment, config).evaluate(model, tmp_path / f"w{workers}", played=played)
+        parts = RunStore(tmp_path / f"runs{workers}", evaluation_key(model, experiment, config))
+        results = EvaluationSuite(experiment, config).evaluate(
+            model, tmp_path / f"w{workers}", played=played, parts=parts
+        )
         runs[workers] = results, played
     assert runs[1][0] == runs[2][0]
     assert runs[1][1] == runs[2][1] and len(runs[2][1][UNSEEN_TARGETS]["no_done"]) > 0
     pictures = {w: {p.name: p.read_bytes() for p in (tmp_path / f"w{w}").iterdir()} for w in (1, 2)}
     assert pictures[1] == pictures[2] and len(pictures[2]) >= 4  # a trajectory map per split and mode at least
+    # the workers' runs were saved as each came back: evaluated again, nothing is played
+    saved = sorted(p.name for p in (tmp_path / "runs2").iterdir())
+    assert saved == sorted(p.name for p in (tmp_path / "runs1").iterdir()) and len(saved) == 4
+    monkeypatch.setattr(EvaluationSuite, "_in_workers", lambda *a: pytest.fail("played again"))
+    assert EvaluationSuite(experiment, config).evaluate(model, parts=parts) == runs[2][0]
+
+
+def test_a_killed_evaluation_goes_on_from_its_finished_runs(run, tmp_path, monkeypatch, caplog):
+    """The reproduction's final evaluation keeps each finished split and mode: killed in its second run,
+    started again it plays only the other three, to the figures of an uninterrupted evaluation; a run
+    saved for other settings, or unreadable, is played again."""
+    _, _, path, _ = run
+    checkpoint = read_checkpoint(path)
+    experiment = from_dict(ExperimentConfig, checkpoint.config)
+    model = make_model(experiment)
+    config = EvalConfig(episodes_per_pair=2, splits=(UNSEEN, UNSEEN_TARGETS))
+    whole_played = {}
+    whole = EvaluationSuite(experiment, config).evaluate(model, played=whole_played)
+    folder = tmp_path / "runs"
+
+    def store(settings: EvalConfig) -> RunStore:
+        return RunStore(folder, evaluation_key(model, experiment, settings))
+
+    original = EvaluationSuite._play
+    plays = []
+
+    def killed_in_the_second(self, *args, **kwargs):
+        plays.append(args[1:3])
+        if len(plays) == 2:
+            raise KeyboardInterrupt
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(EvaluationSuite, "_play", killed_in_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        EvaluationSuite(experiment, config).evaluate(model, parts=store(config))
+    assert len(list(folder.glob("*.json"))) == 1
+    monkeypatch.setattr(EvaluationSuite, "_play", lambda self, *a, **k: plays.append(a[1:3]) or original(self, *a, **k))
+    plays.clear()
+    parts = store(config)
+    played = {}
+    assert EvaluationSuite(experiment, config).evaluate(model, played=played, parts=parts) == whole
+    assert played == whole_played and len(plays) == 3 and parts.loaded == 1
+    plays.clear()
+    assert EvaluationSuite(experiment, config).evaluate(model, parts=parts) == whole and plays == []  # all saved
+
+    other = replace(config, seed=1)  # other episodes: nothing saved may stand in for them
+    plays.clear()
+    with caplog.at_level("WARNING"):
+        EvaluationSuite(experiment, other).evaluate(model, parts=store(other))
+    assert len(plays) == 4 and "saved for other weights or settings" in caplog.text
+    next(folder.glob("*.json")).write_text("{not json")
+    plays.clear()
+    with caplog.at_level("WARNING"):
+        EvaluationSuite(experiment, other).evaluate(model, parts=store(other))
+    assert len(plays) == 1 and "ignoring saved evaluation run" in caplog.text
 
 
 def test_a_recording_holds_the_episodes_that_ctxnav_eval_scores(run):

@@ -3,6 +3,7 @@ to end through the real cluster, killed in the middle of a cell and resumed."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -199,6 +200,9 @@ def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_
     assert resumed >= frames_at_kill and random_result.stat().st_mtime_ns == random_written
     assert "resumed from" in (cell / "logs/learner.log").read_text()
     assert (cell / RESULT_FILE).exists() and (run / "results.md").exists()
+    # its final evaluation kept each split and mode as it finished (a kill there loses at most one)
+    assert len(list((cell / "final/runs").glob("*.json"))) == 6
+    assert json.loads((cell / RESULT_FILE).read_text())["eval_runs_resumed"] == 0
     report = subprocess.run(
         [*command[:3], "reproduce", "--report", "--run-dir", str(run), "--report-out", str(tmp_path / "results.md"),
          "--notes", str(tmp_path / "no-notes.md")],  # the repository's notes are docs/results.md's
