@@ -150,6 +150,26 @@ def test_the_noise_model_claim_sets_noise_training_against_ground_truth_training
     assert line.endswith("| does not hold |")
 
 
+def test_the_discretisation_claim_sets_the_same_weights_side_by_side(tmp_path):
+    """Ours (GT) at 0.5 m is taken over the seeds whose weights the finer rows evaluated, not over all
+    of its seeds; with one finer row there is no verdict yet."""
+    run = tmp_path / "run"
+    fake_result(run / "cells/ours_gt/seed0", "Ours (GT)", {"kitchen": 0.8})
+    fake_result(run / "cells/ours_gt/seed1", "Ours (GT)", {"kitchen": 0.4}, seed=1)  # the mean of both: 60%
+    fake_result(run / "cells/ours_gt_025/seed0", "Ours (GT) @ 0.25m", {"kitchen": 0.7})
+
+    def claim() -> str:
+        return next(x for x in render_report(run, tmp_path / "results.md").splitlines() if "at finer steps" in x)
+
+    line = claim()
+    assert "(the same weights: seed 0); 0.1 m not run" in line and line.endswith("| partly run |")
+    assert float(line.split("% at 0.5 m")[0].split("| ")[-1]) > 75  # seed 0 alone, not the 60% of both seeds
+    fake_result(run / "cells/ours_gt_01/seed0", "Ours (GT) @ 0.1m", {"kitchen": 0.6})
+    assert claim().endswith("| holds |")
+    fake_result(run / "cells/ours_gt_01/seed0", "Ours (GT) @ 0.1m", {"kitchen": 0.9})
+    assert claim().endswith("| does not hold |")
+
+
 BUDGET = 100_000  # frames: long enough to be killed in the middle, short enough to finish after the resume
 METRICS = 9300  # the cells' learner /metrics: off the main job's 9100, so a cluster running beside does not matter
 

@@ -47,6 +47,11 @@ class Row:
     def seeds(self) -> list[int]:
         return sorted(int(r.get("seed", 0)) for r in self.records)
 
+    def restricted(self, seeds: tuple[int, ...]) -> Row:
+        """The same row with only the results of `seeds` (to set rows side by side seed for seed)."""
+        kept = [k for k, r in enumerate(self.records) if int(r.get("seed", 0)) in seeds]
+        return Row(self.label, self.paper, [self.records[k] for k in kept], [self.folders[k] for k in kept])
+
 
 @dataclass(frozen=True)
 class Figures:
@@ -59,6 +64,7 @@ class Figures:
     seed_range: tuple[float, float] | None  # min and max over seeds of the Average success (%)
     failures: dict[str, float]  # outcome -> share of episodes (%), Average over room types
     episodes: int
+    seeds: tuple[int, ...]  # the seeds pooled
 
 
 def collect(run_dir: str | Path) -> list[Row]:
@@ -115,6 +121,7 @@ def _figures(row: Row, split: str, mode: str) -> Figures | None:
         (min(seed_averages), max(seed_averages)) if len(seed_averages) > 1 else None,
         failures,
         int(sum(s["overall"].get("episodes", 0) for s in summaries)),
+        tuple(sorted(int(r.get("seed", 0)) for r in row.records if r["results"].get(split, {}).get(mode))),
     )
 
 
@@ -275,7 +282,12 @@ class Claim:
     """One of the paper's orderings, checked on our figures."""
 
     text: str  # what the paper reports
-    check: Callable[[Callable[[str, str, str], Figures | None]], tuple[str, bool] | None]  # -> (ours, holds)
+    # (get) -> (ours, holds), None if not run; holds None: partly run, no verdict yet. `get(label, split, mode,
+    # seeds=None)` gives a row's figures, of only `seeds` where given.
+    check: Callable[..., tuple[str, bool | None] | None]
+
+
+VERDICTS = {True: "holds", False: "does not hold", None: "partly run"}  # a claim's (ours, holds) -> its verdict
 
 
 def _gap(a: str, b: str, points: float, split: str = UNSEEN, mode: str = "done") -> Callable:
@@ -301,12 +313,22 @@ def _broad_rooms(get):
 
 
 def _discretisation(get):
-    labels = ("Ours (GT)", "Ours (GT) @ 0.25m", "Ours (GT) @ 0.1m")
-    found = [get(label, UNSEEN, "done") for label in labels]
-    if any(f is None for f in found):
+    """Ours (GT)'s weights at 0.5 m against the same weights at 0.25 m and 0.1 m: Ours (GT) is taken over
+    the seeds whose weights the finer rows evaluated, so each step compares the same policies."""
+    steps = [(step, f) for step, label in (("0.25 m", "Ours (GT) @ 0.25m"), ("0.1 m", "Ours (GT) @ 0.1m"))
+             if (f := get(label, UNSEEN, "done")) is not None]  # fmt: skip
+    if not steps:
         return None
-    values = [f.average[1] for f in found]
-    return " > ".join(f"{v:.1f}%" for v in values) + " (0.5 m, 0.25 m, 0.1 m)", values[0] >= values[1] >= values[2]
+    seeds = tuple(sorted(set.intersection(*(set(f.seeds) for _, f in steps))))
+    base = get("Ours (GT)", UNSEEN, "done", seeds) if seeds else None
+    if base is None:
+        return None
+    values = [base.average[1], *(f.average[1] for _, f in steps)]
+    text = ", ".join(f"{v:.1f}% at {step}" for v, step in zip(values, ["0.5 m", *(s for s, _ in steps)]))
+    text += f" (the same weights: seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))})"
+    if len(steps) < 2:
+        return text + f"; {'0.1 m' if steps[0][0] == '0.25 m' else '0.25 m'} not run", None
+    return text, values[0] >= values[1] >= values[2]
 
 
 def _goal(get):
@@ -403,8 +425,15 @@ def render_report(run_dir: str | Path, out: str | Path, notes: str | None = None
     rows = collect(run_dir)
     by_label = {r.label: r for r in rows}
 
-    def get(label: str, split: str, mode: str) -> Figures | None:
-        return figures(by_label[label], split, mode) if label in by_label else None
+    restricted: dict[tuple[str, tuple[int, ...]], Row] = {}
+
+    def get(label: str, split: str, mode: str, seeds: tuple[int, ...] | None = None) -> Figures | None:
+        if label not in by_label:
+            return None
+        row = by_label[label]
+        if seeds is not None and tuple(row.seeds) != seeds:
+            row = restricted.setdefault((label, seeds), row.restricted(seeds))
+        return figures(row, split, mode) if row.records else None
 
     out = Path(out)
     parts = [
@@ -427,7 +456,7 @@ def render_report(run_dir: str | Path, out: str | Path, notes: str | None = None
     claims = []
     for claim in CLAIMS:
         result = claim.check(get)
-        verdict = "not run" if result is None else ("holds" if result[1] else "does not hold")
+        verdict = "not run" if result is None else VERDICTS[result[1]]
         claims.append(f"| {claim.text} | {'–' if result is None else result[0]} | {verdict} |")
     covered = sorted({room for r in rows for rec in r.records for modes in rec["results"].values()
                       for summary in modes.values() for room in summary.get("rooms", {})})  # fmt: skip
