@@ -202,17 +202,20 @@ class EvaluationSuite:
         runs = [(split, done) for split in cfg.splits for done in cfg.done_modes]
         played_runs = {run: stats for run in runs if parts is not None and (stats := parts.load(*run)) is not None}
         todo = [run for run in runs if run not in played_runs]
-        finished = (lambda run, stats: parts.save(*run, stats)) if parts is not None else (lambda run, stats: None)
+
+        def finished(run: tuple[str, bool], stats: list[EpisodeStats]) -> None:
+            played_runs[run] = stats
+            if parts is not None:
+                parts.save(*run, stats)
+
         if cfg.workers > 1 and len(todo) > 1:
             if stop is not None:
                 raise ValueError("eval.workers > 1 cannot be stopped mid-evaluation: use one worker")
             for run, stats in self._in_workers(model, todo, out_dir, tag, progress_seconds):
-                played_runs[run] = stats
                 finished(run, stats)
         else:
             for run in todo:
-                played_runs[run] = self._play(model, *run, out_dir, tag, progress_seconds, stop)
-                finished(run, played_runs[run])
+                finished(run, self._play(model, *run, out_dir, tag, progress_seconds, stop))
         results: dict[str, dict] = {}
         for split, done in runs:
             mode = "done" if done else "no_done"
