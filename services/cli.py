@@ -196,12 +196,14 @@ def cmd_context(args: argparse.Namespace) -> int:
     """How much the grid's values say about where the target is (ctxnav.context.informativeness)."""
     from ctxnav.context.embeddings import EmbeddingConfig, load_embedding
     from ctxnav.context.informativeness import measure_splits, table
+    from ctxnav.evaluation import SPLITS
     from ctxnav.storage import write_json
 
     if args.permutations < 1:
         raise ValueError(f"--permutations must be >= 1, got {args.permutations}")
     tables = {name: load_embedding(EmbeddingConfig(name=name)).cosine for name in args.embeddings}
-    rows = measure_splits(args.splits, args.rooms, _world_config(args), tables, args.permutations)
+    splits = {name: SPLITS[name] for name in args.splits}
+    rows = measure_splits(splits, args.rooms, _world_config(args), tables, args.permutations)
     print(table(rows))
     if args.json:
         write_json(args.json, {"permutations": args.permutations, "rows": rows})

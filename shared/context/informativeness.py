@@ -235,32 +235,32 @@ def summarise(results: list[TableMeasures]) -> list[dict]:
 
 
 def measure_splits(
-    splits: Iterable[str],
+    splits: dict[str, tuple[str, str]],
     rooms: Iterable[str],
     world: WorldConfig,
     tables: dict[str, np.ndarray],
     permutations: int,
     scene_splits: Splits = Splits(),
 ) -> list[dict]:
-    """`summarise` rows for each evaluation split (`ctxnav.evaluation.SPLITS` names), each row
-    labelled with its split; a status line per scene (boxes come from the scene cache, or are rendered)."""
-    from ctxnav.evaluation import SPLITS
+    """`summarise` rows for each split, named by its label, of (scene split, target set) (the evaluation's
+    `ctxnav.evaluation.SPLITS`), each row labelled with it; a status line per scene (boxes come from the
+    scene cache, or are rendered)."""
     from ctxnav.progress import Progress
 
-    jobs = []
-    for split in splits:
-        if split not in SPLITS:
-            raise ValueError(f"unknown split {split!r}; allowed: {', '.join(SPLITS)}")
-        scene_set, target_set = SPLITS[split]
-        jobs += [(split, room, i, target_set) for room in rooms for i in scene_splits.indices(scene_set)]
+    jobs = [
+        (label, room, index, target_set)
+        for label, (scene_set, target_set) in splits.items()
+        for room in rooms
+        for index in scene_splits.indices(scene_set)
+    ]
     progress = Progress(len(jobs), "context informativeness", unit="scenes")
     results: dict[str, list[TableMeasures]] = {}
-    for split, room, index, target_set in jobs:
+    for label, room, index, target_set in jobs:
         scene = Scene(room, index, world)
         scene.ensure_observed()
-        results.setdefault(split, []).extend(measure_scene(scene, targets_for(room, target_set), tables, permutations))
+        results.setdefault(label, []).extend(measure_scene(scene, targets_for(room, target_set), tables, permutations))
         progress.update()
-    return [{"split": split, **row} for split, found in results.items() for row in summarise(found)]
+    return [{"split": label, **row} for label, found in results.items() for row in summarise(found)]
 
 
 def table(rows: list[dict]) -> str:
