@@ -432,7 +432,9 @@ def render_report(run_dir: str | Path, out: str | Path, notes: str | None = None
             return None
         row = by_label[label]
         if seeds is not None and tuple(row.seeds) != seeds:
-            row = restricted.setdefault((label, seeds), row.restricted(seeds))
+            if (label, seeds) not in restricted:  # built once, so its figures are computed once
+                restricted[label, seeds] = row.restricted(seeds)
+            row = restricted[label, seeds]
         return figures(row, split, mode) if row.records else None
 
     out = Path(out)
