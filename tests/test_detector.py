@@ -10,7 +10,14 @@ import pytest
 import torch
 
 from ctxnav.context.grid import build_grid
-from ctxnav.perception.centernet import CenterNet, DetectorConfig, detection_loss, make_targets, preprocess
+from ctxnav.perception.centernet import (
+    CenterNet,
+    DetectorConfig,
+    decode,
+    detection_loss,
+    make_targets,
+    preprocess,
+)
 from ctxnav.perception.dataset import DetectorDataConfig, render_frames, scene_frames, split_scene_ids
 from ctxnav.perception.learned import LearnedDetector, detections_to_boxes, load_detector
 from ctxnav.perception.training import CHECKPOINT_FILE, AugmentConfig, DetectorTrainConfig, DetectorTrainer, augment
@@ -131,6 +138,52 @@ def test_detections_cache_and_reload_to_the_same_grid(frames, small_world, tmp_p
     other = LearnedDetector(weights, threshold=0.5, cache_dir=tmp_path / "cache")
     other.detect(scene, 0)
     assert len(list((tmp_path / "cache").glob("bathroom_004-detections-*"))) == 2  # the threshold is in the key
+
+
+def pooled_decode(outputs, config: DetectorConfig, threshold: float) -> list[np.ndarray]:
+    """CenterNet's decoding as written in its paper (every cell max-pooled, then the top k), the
+    reference that `decode`'s candidates-only peak test must equal."""
+    heat_logits, size_map, offset_map = outputs
+    heat = torch.sigmoid(heat_logits.float())
+    peaks = heat * (torch.nn.functional.max_pool2d(heat, 3, 1, 1) == heat)
+    n, c, h, w = heat.shape
+    scores, flat = peaks.flatten(1).topk(config.max_detections)
+    cls, cells = flat // (h * w), flat % (h * w)
+    cy, cx = cells // w, cells % w
+    out = []
+    for i in range(n):
+        size, offset = size_map[i, :, cy[i], cx[i]], offset_map[i, :, cy[i], cx[i]]
+        sx, sy = config.frame_width / w, config.frame_height / h
+        x = ((cx[i] + offset[0]) * sx).clamp(0, config.frame_width)
+        y = ((cy[i] + offset[1]) * sy).clamp(0, config.frame_height)
+        hw, hh = (size[0] * sx / 2).clamp(min=0.5), (size[1] * sy / 2).clamp(min=0.5)
+        corners = [(x - hw).clamp(min=0), (y - hh).clamp(min=0)]
+        corners += [(x + hw).clamp(max=config.frame_width), (y + hh).clamp(max=config.frame_height)]
+        rows = torch.stack([cls[i].float(), *corners, scores[i]], -1)
+        out.append(rows[scores[i] >= threshold].numpy())
+    return out
+
+
+@pytest.mark.parametrize("stride", [4, 8])
+def test_decoding_keeps_exactly_the_max_pooled_peaks(stride):
+    config = replace(DetectorConfig(), output_stride=stride, max_detections=40)
+    w, h = (s // stride for s in config.input_size)
+    gen = torch.Generator().manual_seed(stride)
+    logits = torch.randn(3, config.num_classes, h, w, generator=gen) * 2 - 5
+    logits[0, 5, 3:6, 3:6] = 4.0  # a plateau: every cell of it is a peak under max-pooling's rule
+    logits[1, :3, 0, 0] = 6.0  # peaks in a corner, where the pooling pads
+    logits[2, 7] = -30.0  # a class with no candidate at all
+    sizes, offsets = torch.rand(3, 2, h, w, generator=gen) * 9, torch.rand(3, 2, h, w, generator=gen)
+    outputs = (logits.contiguous(memory_format=torch.channels_last), sizes, offsets)
+    for threshold in (0.01, 0.3, 0.9, 1.0):
+        ours, reference = decode(outputs, config, threshold), pooled_decode(outputs, config, threshold)
+        assert [len(f) for f in ours] == [len(f) for f in reference]
+        for a, b in zip(ours, reference):  # the same rows, best first; equal scores may come in either order
+            assert np.array_equal(np.sort(a[:, 5])[::-1], a[:, 5])
+            assert np.array_equal(np.unique(a, axis=0), np.unique(b, axis=0))
+    assert len(decode(outputs, config, 0.3)[0]) >= 9  # the plateau's cells
+    with pytest.raises(ValueError, match=r"threshold must be in \(0, 1\]"):
+        decode(outputs, config, 0.0)
 
 
 def test_detections_become_box_rows_the_grid_reads():

@@ -223,31 +223,36 @@ def decode(
 ) -> list[np.ndarray]:
     """Each frame's detections (`ctxnav.perception.metrics.DETECTION_COLUMNS`: class, x1, y1, x2, y2,
     score) in frame pixels, score >= `threshold`, at most `max_detections`, best first."""
+    if not 0 < threshold <= 1:
+        raise ValueError(f"a detection threshold must be in (0, 1], got {threshold}")
     heat_logits, size_map, offset_map = outputs
-    heat = torch.sigmoid(heat_logits.float())
-    peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat)
+    heat = torch.sigmoid(heat_logits.float()).contiguous()
     n, c, h, w = heat.shape
-    scores, flat = peaks.flatten(1).topk(min(config.max_detections, c * h * w))
-    classes, cells = flat // (h * w), flat % (h * w)
-    cy, cx = (cells // w).float(), (cells % w).float()
-    size = size_map.float().flatten(2).gather(2, cells[:, None, :].expand(-1, 2, -1))
-    offset = offset_map.float().flatten(2).gather(2, cells[:, None, :].expand(-1, 2, -1))
-    sx = config.frame_width / w
-    sy = config.frame_height / h
-    x = ((cx + offset[:, 0]) * sx).clamp(0, config.frame_width)
-    y = ((cy + offset[:, 1]) * sy).clamp(0, config.frame_height)
-    # at least a pixel wide: the centre is what the context grid reads, even where the size is untrained
-    half_w = (size[:, 0] * sx / 2).clamp(min=0.5)
-    half_h = (size[:, 1] * sy / 2).clamp(min=0.5)
-    boxes = torch.stack(
-        [
-            classes.float(),
-            (x - half_w).clamp(min=0),
-            (y - half_h).clamp(min=0),
-            (x + half_w).clamp(max=config.frame_width),
-            (y + half_h).clamp(max=config.frame_height),
-            scores,
-        ],
-        dim=-1,
-    ).numpy()
-    return [frame[frame[:, 5] >= threshold].astype(np.float32) for frame in boxes]
+    sx, sy = config.frame_width / w, config.frame_height / h
+    frames = []
+    for i in range(n):
+        # Only cells at or above the threshold can be kept, and they are few: testing those for a local
+        # peak (no higher score in the 3x3 around, max_pool2d's rule; an edge cell's outside neighbours
+        # clamp to cells of the same window) is exact and skips the pooling of every cell, which cost
+        # most of a stride-4 frame's time (docs/benchmarks.md).
+        cls, cy, cx = (heat[i] >= threshold).nonzero(as_tuple=True)
+        scores = heat[i, cls, cy, cx]
+        highest = scores.clone()
+        for dy in (-1, 0, 1):
+            ny = (cy + dy).clamp(0, h - 1)
+            for dx in (-1, 0, 1):
+                if dy or dx:
+                    torch.maximum(highest, heat[i, cls, ny, (cx + dx).clamp(0, w - 1)], out=highest)
+        peak = highest == scores
+        scores, order = scores[peak].topk(min(config.max_detections, int(peak.sum())))
+        cls, cy, cx = cls[peak][order], cy[peak][order], cx[peak][order]
+        size, offset = size_map[i, :, cy, cx].float(), offset_map[i, :, cy, cx].float()
+        x = ((cx + offset[0]) * sx).clamp(0, config.frame_width)
+        y = ((cy + offset[1]) * sy).clamp(0, config.frame_height)
+        # at least a pixel wide: the centre is what the context grid reads, even where the size is untrained
+        half_w = (size[0] * sx / 2).clamp(min=0.5)
+        half_h = (size[1] * sy / 2).clamp(min=0.5)
+        box = [cls.float(), (x - half_w).clamp(min=0), (y - half_h).clamp(min=0)]
+        box += [(x + half_w).clamp(max=config.frame_width), (y + half_h).clamp(max=config.frame_height), scores]
+        frames.append(torch.stack(box, dim=-1).numpy().astype(np.float32))
+    return frames
