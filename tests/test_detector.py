@@ -13,6 +13,7 @@ from ctxnav.context.grid import build_grid
 from ctxnav.perception.centernet import (
     CenterNet,
     DetectorConfig,
+    FocalHeatLoss,
     decode,
     detection_loss,
     make_targets,
@@ -81,6 +82,35 @@ def test_targets_peak_at_each_box_centre_in_its_class_map():
     assert targets.heat[0, 5, cell_y, cell_x] == 1.0 and targets.heat[0, 5].sum() > 1  # a Gaussian around it
     assert targets.heat[0, :5].sum() == 0 and targets.mask.tolist() == [[1.0]]
     assert targets.index[0, 0] == cell_y * (in_w // 4) + cell_x
+
+
+def autograd_focal_loss(logits: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """CenterNet's penalty-reduced focal loss as its paper writes it, left to autograd: the reference."""
+    pred = torch.sigmoid(logits.float()).clamp(1e-4, 1 - 1e-4)
+    positive = gt.eq(1).float()
+    pos_loss = torch.log(pred) * (1 - pred) ** 2 * positive
+    neg_loss = torch.log(1 - pred) * pred**2 * (1 - gt) ** 4 * (1 - positive)
+    return -(pos_loss.sum() + neg_loss.sum())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_the_fused_focal_loss_equals_autograds(dtype):
+    gen = torch.Generator().manual_seed(3)
+    shape = (2, 7, 40, 50)  # more cells than one chunk of the fused loss: the chunks must join up
+    logits = (torch.randn(shape, generator=gen) * 4 - 3).to(dtype).contiguous(memory_format=torch.channels_last)
+    logits[0, 0, 0] = 12.0  # a row of saturated cells, where the clamp stops the gradient
+    gt = torch.rand(shape, generator=gen) ** 6
+    gt[gt > 0.95] = 1.0
+    ours, reference = logits.clone().requires_grad_(), logits.clone().requires_grad_()
+    (FocalHeatLoss.apply(ours, gt) * 0.5).backward()
+    loss = autograd_focal_loss(reference, gt)
+    (loss * 0.5).backward()
+    assert torch.allclose(FocalHeatLoss.apply(logits, gt), loss, rtol=1e-5)
+    assert ours.grad.dtype == dtype and ours.grad.shape == shape
+    assert torch.allclose(
+        ours.grad.float(), reference.grad.float(), rtol=1e-2 if dtype == torch.bfloat16 else 1e-5, atol=1e-6
+    )
+    assert (ours.grad[0, 0, 0] == 0).all() and ours.grad.abs().sum() > 0
 
 
 def test_a_tiny_detector_trained_on_one_scene_lowers_its_loss(frames, tmp_path):

@@ -29,7 +29,10 @@ VARIANTS = {  # name: what differs from the default DetectorConfig
     # CenterNet's own stride, for the small classes (4x the heat-map cells: 96x72 at 384x288)
     "stride 4": {"output_stride": 4},
     "stride 4, head 32": {"output_stride": 4, "head_width": 32},
+    "stride 4, narrow, head 32": {"output_stride": 4, "widths": (16, 24, 48, 96, 160), "head_width": 32},
 }
+TRAINED = ("default", "stride 4, head 32")  # variants whose training step is timed too: the default and
+# the stride-4 candidate for the small classes (docs/detector.md)
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -122,7 +125,7 @@ def run(quick: bool = False) -> dict:
         "frame": [render.width, render.height],
         "bfloat16_hardware": cpu_has_bfloat16(),
         "inference": inference,
-        "training": bench_training(frames, base, repeats),
+        "training": {name: bench_training(frames, replace(base, **VARIANTS[name]), repeats) for name in TRAINED},
         "scene": bench_scene(Scene("bathroom", 0, world) if quick else kitchen, base),
     }
 
@@ -130,17 +133,18 @@ def run(quick: bool = False) -> dict:
 def table(result: dict) -> str:
     w, h = result["frame"]
     lines = [f"detector inference on one thread, {w}x{h} frames (goal: at most 15 ms a 400x300 frame)", ""]
-    lines.append(f"{'variant':<17} {'params':>8} {'input':>9} {'ms (batch 1)':>13} {'ms/frame (batch 32)':>20}")
+    width = max(len(name) for name in result["inference"])
+    lines.append(f"{'variant':<{width}} {'params':>8} {'input':>9} {'ms (batch 1)':>13} {'ms/frame (batch 32)':>20}")
     for name, r in result["inference"].items():
         size = f"{r['input'][0]}x{r['input'][1]}"
-        lines.append(f"{name:<17} {r['parameters']:>8} {size:>9} {r['ms_batch1']:>13.1f} {r['ms_batch32']:>20.1f}")
-    t = result["training"]
-    bf16 = f"{t['bfloat16_ms']:.1f}" if t["bfloat16_ms"] is not None else "n/a (no bfloat16 hardware)"
-    lines += [
-        "",
-        f"training (default, batch 16), ms a frame: prepare {t['prepare_ms']:.1f}, step float32"
-        f" {t['float32_ms']:.1f}, bfloat16 {bf16}",
-    ]
+        lines.append(f"{name:<{width}} {r['parameters']:>8} {size:>9} {r['ms_batch1']:>13.1f} {r['ms_batch32']:>20.1f}")
+    lines.append("")
+    for name, t in result["training"].items():
+        bf16 = f"{t['bfloat16_ms']:.1f}" if t["bfloat16_ms"] is not None else "n/a (no bfloat16 hardware)"
+        lines.append(
+            f"training ({name}, batch 16), ms a frame: prepare {t['prepare_ms']:.1f}, step float32"
+            f" {t['float32_ms']:.1f}, bfloat16 {bf16}"
+        )
     s = result["scene"]
     lines.append(
         f"labelling {s['scene']} ({s['states']} states): render {s['render_s']:.1f} s, network {s['network_s']:.1f} s"

@@ -193,17 +193,65 @@ SIZE_WEIGHT = 0.1  # CenterNet's weights of the size and offset L1 losses agains
 OFFSET_WEIGHT = 1.0
 
 
+FOCAL_EPS = 1e-4  # predictions are clamped to [eps, 1 - eps] before the logarithms (CenterNet's own)
+FOCAL_CHUNK = 1 << 17  # cells per pass of the fused loss: its temporaries stay in the CPU's caches
+
+
+class FocalHeatLoss(torch.autograd.Function):
+    """The summed penalty-reduced focal loss of heat logits against Gaussian targets (CenterNet: -log(p)
+    (1 - p)^2 at object centres, -log(1 - p) p^2 (1 - gt)^4 elsewhere), with its gradient written out.
+
+    Why not autograd: the heat maps are most of a training step's memory traffic (108 classes x every
+    cell), and autograd runs about fifteen full passes over them forward and back, each saving a
+    tensor. Here one pass per cache-sized chunk gives the loss and the gradient together: about 3x
+    less time (a stride-4 step was three quarters loss; docs/benchmarks.md). Tested against the
+    autograd formula (loss and gradient to float rounding)."""
+
+    @staticmethod
+    def forward(ctx, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        x = logits.detach().float().contiguous().view(-1)
+        gt = target.contiguous().view(-1)
+        grad = torch.empty_like(x)
+        total = torch.zeros((), dtype=torch.float64)
+        for a in range(0, len(x), FOCAL_CHUNK):
+            loss, grad[a : a + FOCAL_CHUNK] = _focal_chunk(x[a : a + FOCAL_CHUNK], gt[a : a + FOCAL_CHUNK])
+            total += loss
+        ctx.save_for_backward(grad.view(logits.shape))
+        ctx.dtype = logits.dtype
+        return total.float()
+
+    @staticmethod
+    def backward(ctx, grad_output: torch.Tensor) -> tuple[torch.Tensor, None]:
+        (grad,) = ctx.saved_tensors
+        return (grad * grad_output).to(ctx.dtype), None
+
+
+def _focal_chunk(x: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(loss, d loss / d x) of flat logits `x` against targets `gt`. With q the clamped probability
+    of the right answer (p at a centre, 1 - p elsewhere), r = 1 - q and w = 1 at a centre or
+    (1 - gt)^4 elsewhere, both terms are -log(q) r^2 w; its derivative in the clamped p is
+    -/+ w r (r / q - 2 log q) (centres / elsewhere), times p (1 - p) where the clamp lets it through."""
+    p = torch.sigmoid(x)
+    centre = gt == 1
+    q = p.clamp(FOCAL_EPS, 1 - FOCAL_EPS)
+    q = torch.where(centre, q, 1 - q)
+    r = 1 - q
+    log_q = q.log()
+    w = (1 - gt).square_().square_().masked_fill_(centre, 1.0)
+    rw = r * w
+    loss = -(log_q * r * rw).sum()
+    grad = r.div_(q).sub_(log_q.mul_(2)).mul_(rw)
+    grad = torch.where(centre, -grad, grad)
+    grad.mul_(p * (1 - p)).mul_((p >= FOCAL_EPS) & (p <= 1 - FOCAL_EPS))
+    return loss, grad
+
+
 def detection_loss(outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], targets: Targets) -> Losses:
     """CenterNet's loss: penalty-reduced focal loss on the heat maps (alpha 2, beta 4) per object,
     plus L1 on the size and offset read at each object's centre cell."""
     heat_logits, size_map, offset_map = outputs
-    pred = torch.sigmoid(heat_logits.float()).clamp(1e-4, 1 - 1e-4)
-    gt = targets.heat
-    positive = gt.eq(1).float()
-    pos_loss = torch.log(pred) * (1 - pred) ** 2 * positive
-    neg_loss = torch.log(1 - pred) * pred**2 * (1 - gt) ** 4 * (1 - positive)
-    objects = positive.sum().clamp(min=1.0)
-    heat = -(pos_loss.sum() + neg_loss.sum()) / objects
+    objects = targets.heat.eq(1).sum().clamp(min=1).float()
+    heat = FocalHeatLoss.apply(heat_logits, targets.heat) / objects
 
     def at_centres(m: torch.Tensor) -> torch.Tensor:  # (N, 2, h, w) -> (N, K, 2)
         flat = m.float().flatten(2)
