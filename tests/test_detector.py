@@ -85,12 +85,13 @@ def test_targets_peak_at_each_box_centre_in_its_class_map():
 
 
 def autograd_focal_loss(logits: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
-    """CenterNet's penalty-reduced focal loss as its paper writes it, left to autograd: the reference."""
+    """CenterNet's penalty-reduced focal loss as its paper writes it (per object centre), left to
+    autograd: the reference."""
     pred = torch.sigmoid(logits.float()).clamp(1e-4, 1 - 1e-4)
     positive = gt.eq(1).float()
     pos_loss = torch.log(pred) * (1 - pred) ** 2 * positive
     neg_loss = torch.log(1 - pred) * pred**2 * (1 - gt) ** 4 * (1 - positive)
-    return -(pos_loss.sum() + neg_loss.sum())
+    return -(pos_loss.sum() + neg_loss.sum()) / positive.sum().clamp(min=1.0)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])

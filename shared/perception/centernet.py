@@ -198,8 +198,9 @@ FOCAL_CHUNK = 1 << 17  # cells per pass of the fused loss: its temporaries stay 
 
 
 class FocalHeatLoss(torch.autograd.Function):
-    """The summed penalty-reduced focal loss of heat logits against Gaussian targets (CenterNet: -log(p)
-    (1 - p)^2 at object centres, -log(1 - p) p^2 (1 - gt)^4 elsewhere), with its gradient written out.
+    """The penalty-reduced focal loss of heat logits against Gaussian targets (CenterNet: -log(p)
+    (1 - p)^2 at object centres, -log(1 - p) p^2 (1 - gt)^4 elsewhere), summed and divided by the
+    number of centres (at least 1), with its gradient written out.
 
     Why not autograd: the heat maps are most of a training step's memory traffic (108 classes x every
     cell), and autograd runs about fifteen full passes over them forward and back, each saving a
@@ -213,12 +214,15 @@ class FocalHeatLoss(torch.autograd.Function):
         gt = target.contiguous().view(-1)
         grad = torch.empty_like(x)
         total = torch.zeros((), dtype=torch.float64)
+        centres = 0
         for a in range(0, len(x), FOCAL_CHUNK):
-            loss, grad[a : a + FOCAL_CHUNK] = _focal_chunk(x[a : a + FOCAL_CHUNK], gt[a : a + FOCAL_CHUNK])
+            loss, grad[a : a + FOCAL_CHUNK], n = _focal_chunk(x[a : a + FOCAL_CHUNK], gt[a : a + FOCAL_CHUNK])
             total += loss
-        ctx.save_for_backward(grad.view(logits.shape))
+            centres += n
+        centres = max(centres, 1)
+        ctx.save_for_backward(grad.view(logits.shape).div_(centres))
         ctx.dtype = logits.dtype
-        return total.float()
+        return (total / centres).float()
 
     @staticmethod
     def backward(ctx, grad_output: torch.Tensor) -> tuple[torch.Tensor, None]:
@@ -226,11 +230,12 @@ class FocalHeatLoss(torch.autograd.Function):
         return (grad * grad_output).to(ctx.dtype), None
 
 
-def _focal_chunk(x: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(loss, d loss / d x) of flat logits `x` against targets `gt`. With q the clamped probability
-    of the right answer (p at a centre, 1 - p elsewhere), r = 1 - q and w = 1 at a centre or
-    (1 - gt)^4 elsewhere, both terms are -log(q) r^2 w; its derivative in the clamped p is
-    -/+ w r (r / q - 2 log q) (centres / elsewhere), times p (1 - p) where the clamp lets it through."""
+def _focal_chunk(x: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """(summed loss, d loss / d x, number of centres) of flat logits `x` against targets `gt`. With q
+    the clamped probability of the right answer (p at a centre, 1 - p elsewhere), r = 1 - q and w = 1
+    at a centre or (1 - gt)^4 elsewhere, both terms are -log(q) r^2 w; its derivative in the clamped
+    p is -/+ w r (r / q - 2 log q) (centres / elsewhere), times p (1 - p) where the clamp lets it
+    through."""
     p = torch.sigmoid(x)
     centre = gt == 1
     q = p.clamp(FOCAL_EPS, 1 - FOCAL_EPS)
@@ -243,15 +248,14 @@ def _focal_chunk(x: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch
     grad = r.div_(q).sub_(log_q.mul_(2)).mul_(rw)
     grad = torch.where(centre, -grad, grad)
     grad.mul_(p * (1 - p)).mul_((p >= FOCAL_EPS) & (p <= 1 - FOCAL_EPS))
-    return loss, grad
+    return loss, grad, int(centre.sum())
 
 
 def detection_loss(outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], targets: Targets) -> Losses:
     """CenterNet's loss: penalty-reduced focal loss on the heat maps (alpha 2, beta 4) per object,
     plus L1 on the size and offset read at each object's centre cell."""
     heat_logits, size_map, offset_map = outputs
-    objects = targets.heat.eq(1).sum().clamp(min=1).float()
-    heat = FocalHeatLoss.apply(heat_logits, targets.heat) / objects
+    heat = FocalHeatLoss.apply(heat_logits, targets.heat)
 
     def at_centres(m: torch.Tensor) -> torch.Tensor:  # (N, 2, h, w) -> (N, K, 2)
         flat = m.float().flatten(2)
