@@ -390,6 +390,7 @@ DETECTOR_TRAIN_FLAGS = (
     Flag("--widths", "detector.widths", parse=int, nargs="+"),
     Flag("--head-width", "detector.head_width"),
     Flag("--output-stride", "detector.output_stride"),
+    Flag("--init-from", "init_from"),
 )
 
 

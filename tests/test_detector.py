@@ -148,6 +148,27 @@ def test_training_resumes_where_it_stopped_to_the_same_weights(frames, tmp_path)
     assert again.schedule == [[0, 3], [3, 6]]  # resuming with the same count adds nothing
 
 
+def test_a_run_can_start_from_another_detectors_trunk(frames, tmp_path):
+    coarse = tiny_training(steps=2, detector=replace(TINY, output_stride=8))
+    DetectorTrainer(coarse, [frames], tmp_path / "stride8").train()
+    source = tmp_path / "stride8" / CHECKPOINT_FILE
+    fine = DetectorTrainer(tiny_training(steps=3, seed=5, init_from=str(source)), [frames], tmp_path / "stride4")
+    theirs = torch.load(source, weights_only=True)["model"]
+    ours = fine.model.state_dict()
+    trunk = [k for k in ours if k.startswith(("stem.", "stages."))]
+    assert trunk and all(torch.equal(ours[k], theirs[k]) for k in trunk)
+    # the top-down path reads other stages at stride 4: those shapes differ and start afresh
+    assert ours["laterals.0.weight"].shape != theirs["laterals.0.weight"].shape
+    fine.train()
+    init = torch.load(tmp_path / "stride4" / CHECKPOINT_FILE, weights_only=True)["train"]["init"]
+    assert init["tensors"] == fine.init["tensors"] >= len(trunk) and len(init["sha256"]) == 64
+    resumed = DetectorTrainer(tiny_training(steps=3, seed=5, init_from="/nonexistent"), [frames], tmp_path / "stride4")
+    assert resumed.step == 3 and resumed.init == init  # a resumed run reads its own checkpoint, not the source
+    other = tiny_training(detector=replace(TINY, widths=(4, 6, 10, 12), head_width=6), init_from=str(source))
+    with pytest.raises(ValueError, match="shares no weights"):
+        DetectorTrainer(other, [frames], tmp_path / "unrelated")
+
+
 def test_detections_cache_and_reload_to_the_same_grid(frames, small_world, tmp_path):
     trainer = DetectorTrainer(tiny_training(steps=2), [frames], tmp_path / "run")
     trainer.train()

@@ -17,11 +17,10 @@ import numpy as np
 import torch
 
 from ctxnav.perception.centernet import CenterNet, DetectorConfig, decode, preprocess
-from ctxnav.perception.training import check_checkpoint
+from ctxnav.perception.training import read_checkpoint
 from ctxnav.progress import Progress
 from ctxnav.storage import CacheError, key_hash, read_npz, write_npz
 from ctxnav.world.boxes import BOX_COLUMNS, CLASS_ID, INSTANCE, PIXELS, X1, X2, Y1, Y2
-from ctxnav.world.classes import CLASS_NAMES
 from ctxnav.world.precompute import run_per_scene
 from ctxnav.world.scene import Scene, WorldConfig
 
@@ -47,18 +46,7 @@ def detections_to_boxes(detections: np.ndarray) -> np.ndarray:
 def load_detector(path: str | Path) -> tuple[CenterNet, dict]:
     """The trained network of a detector file (inference-ready) and the file's state; ValueError
     (naming what differs) for a file of another format, other classes, or corrupt."""
-    path = Path(path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a truncated or foreign file: say so, never guess
-        raise ValueError(f"{path} cannot be read as a detector file: {type(e).__name__}: {e}") from e
-    config = check_checkpoint(state, path)
-    classes = tuple(state.get("classes", ()))
-    if classes != CLASS_NAMES:
-        mismatch = [i for i, (a, b) in enumerate(zip(classes, CLASS_NAMES)) if a != b]
-        i = mismatch[0] if mismatch else None
-        where = f": class {i} is {classes[i]!r}, not {CLASS_NAMES[i]!r}" if i is not None else ""
-        raise ValueError(f"{path} was trained on {len(classes)} classes, not this world's {len(CLASS_NAMES)}{where}")
+    state, config = read_checkpoint(path)
     model = CenterNet(config)
     try:
         model.load_state_dict(state["model"], strict=True)

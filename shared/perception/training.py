@@ -9,6 +9,7 @@ every `checkpoint_seconds` and at the end, and a run started again in the same f
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -64,6 +65,10 @@ class DetectorTrainConfig:
     # the CPU has AMX or AVX-512 BF16 (measured: docs/detector.md); "auto" uses it only there.
     precision: str = "auto"  # "auto", "bfloat16" or "float32"
     seed: int = 0
+    # A detector file whose tensors of the same name and shape start a new run (its trunk, when only the
+    # output stride or the head differ: a stride-4 detector from the stride-8 one); None: from scratch.
+    # Read only when the run starts; the file records which weights (SHA-256) and how many tensors.
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size"):
@@ -152,8 +157,23 @@ class DetectorTrainer:
         # [from_step, steps] of each schedule the run followed: resuming with another `steps` recomputes the
         # cosine over the new count from the step reached (a warm restart), which the file must say
         self.schedule: list[list[int]] = [[0, config.steps]]
+        self.init: dict | None = None  # what `config.init_from` gave: {"sha256", "tensors", "of"}
         if self.path.exists():
             self._resume()
+        elif config.init_from is not None:
+            self.init = self._initialise(Path(config.init_from))
+
+    def _initialise(self, path: Path) -> dict:
+        """Copy the tensors of `path` that this model has with the same name and shape."""
+        state, _ = read_checkpoint(path)
+        own = self.model.state_dict()
+        taken = {k: v for k, v in state["model"].items() if k in own and own[k].shape == v.shape}
+        if not any(k.endswith("weight") for k in taken):
+            raise ValueError(f"{path} shares no weights with this detector: nothing to start from")
+        self.model.load_state_dict(taken, strict=False)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        log.info("started from %d of %d tensors of %s (%s)", len(taken), len(own), path, digest[:16])
+        return {"sha256": digest, "tensors": len(taken), "of": len(own)}
 
     def batch(self) -> tuple[torch.Tensor, list[np.ndarray]]:
         """`batch_size` augmented frames drawn uniformly over all frames, and their target boxes."""
@@ -219,7 +239,12 @@ class DetectorTrainer:
             "format_version": FORMAT_VERSION,
             "detector": asdict(self.config.detector),
             "classes": list(CLASS_NAMES),  # what each heat map means: a file for another class table is refused
-            "train": {"steps": self.config.steps, "seed": self.config.seed, "schedule": self.schedule},
+            "train": {
+                "steps": self.config.steps,
+                "seed": self.config.seed,
+                "schedule": self.schedule,
+                "init": self.init,
+            },
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "step": self.step,
@@ -231,14 +256,14 @@ class DetectorTrainer:
         return atomic_write(self.path, lambda f: torch.save(state, f))
 
     def _resume(self) -> None:
-        state = torch.load(self.path, map_location="cpu", weights_only=True)
-        check_checkpoint(state, self.path, self.config.detector)
+        state, _ = read_checkpoint(self.path, self.config.detector)
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state["step"])
         self.score_threshold = state.get("score_threshold")
         self.losses = list(state["losses"])
         saved = state["train"]
+        self.init = saved.get("init")
         self.schedule = [list(map(int, seg)) for seg in saved.get("schedule", [[0, saved["steps"]]])]
         if self.schedule[-1][1] != self.config.steps:
             before = _learning_rate(replace(self.config, steps=self.schedule[-1][1]), self.step)
@@ -252,6 +277,24 @@ class DetectorTrainer:
         self.rng.bit_generator.state = json.loads(state["rng"])
         torch.set_rng_state(state["torch_rng"])
         log.info("resumed detector training from %s at step %d", self.path, self.step)
+
+
+def read_checkpoint(path: str | Path, expected: DetectorConfig | None = None) -> tuple[dict, DetectorConfig]:
+    """A detector file's state and config; ValueError (naming what differs) for a file of another
+    format, other classes or settings than `expected`, or a corrupt one."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated or foreign file: say so, never guess
+        raise ValueError(f"{path} cannot be read as a detector file: {type(e).__name__}: {e}") from e
+    config = check_checkpoint(state, path, expected)
+    classes = tuple(state.get("classes", ()))
+    if classes != CLASS_NAMES:
+        mismatch = [i for i, (a, b) in enumerate(zip(classes, CLASS_NAMES)) if a != b]
+        i = mismatch[0] if mismatch else None
+        where = f": class {i} is {classes[i]!r}, not {CLASS_NAMES[i]!r}" if i is not None else ""
+        raise ValueError(f"{path} was trained on {len(classes)} classes, not this world's {len(CLASS_NAMES)}{where}")
+    return state, config
 
 
 def check_checkpoint(state: object, path: Path, expected: DetectorConfig | None = None) -> DetectorConfig:
