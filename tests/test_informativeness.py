@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -10,8 +11,10 @@ import pytest
 from ctxnav.context.embeddings import EmbeddingConfig, load_embedding
 from ctxnav.context.informativeness import (
     MEASURES,
+    finite_mean,
     measure_scene,
     oracle_table,
+    pair_context,
     pair_measures,
     permuted,
     spearman,
@@ -34,6 +37,20 @@ def test_spearman_known_cases() -> None:
     assert spearman(np.array([1.0, 2, 3, 4]), np.array([10.0, 20, 30, 40])) == pytest.approx(1.0)
     assert spearman(np.array([1.0, 2, 3, 4]), np.array([4.0, 3, 2, 1])) == pytest.approx(-1.0)
     assert np.isnan(spearman(np.array([1.0, 1, 1]), np.array([1.0, 2, 3])))  # a constant side has no ranks
+
+
+def test_finite_mean_skips_nan_quietly() -> None:
+    assert finite_mean([1.0, float("nan"), 3.0]) == 2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # np.nanmean would warn here
+        assert np.isnan(finite_mean([float("nan"), float("nan")])) and np.isnan(finite_mean([]))
+
+
+def test_a_pairs_shared_context_gives_the_same_measures(bathroom: Scene, sink_map: TargetMap) -> None:
+    cosine = load_embedding(EmbeddingConfig(name="semantic")).cosine
+    context = pair_context(bathroom, sink_map)
+    for table in (cosine, permuted(cosine, np.random.default_rng(1))):
+        assert pair_measures(bathroom, sink_map, table, context) == pair_measures(bathroom, sink_map, table)
 
 
 def test_permuted_keeps_the_values_and_the_diagonal() -> None:

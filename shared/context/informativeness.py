@@ -121,44 +121,81 @@ def _gaps_to_target(scene: Scene, class_id: int) -> tuple[list[int], np.ndarray]
     return [inst.class_id for inst in others], np.min([box_gaps(t, boxes) for t in targets], axis=0)
 
 
-def layout_rho(scene: Scene, class_id: int, cosine: np.ndarray) -> float:
-    """Spearman of (cosine to the target, 3-D gap to the nearest target instance) over the other
-    classes' instances of the scene's layout."""
-    ids, gaps = _gaps_to_target(scene, class_id)
-    return spearman(cosine[class_id, ids], gaps)
+@dataclass(frozen=True)
+class PairContext:
+    """What one (scene, target) pair's measures share whatever the cosine table: the search states,
+    where the target's own boxes are, the layout's gaps. Computed once per pair (`pair_context`), as
+    a run measures each pair with dozens of tables (the real ones, their shuffles, the oracle)."""
+
+    scene: Scene
+    target_map: TargetMap
+    other_boxes: np.ndarray  # every state's boxes of other classes than the target
+    other_rows: np.ndarray  # the state of each of them
+    search: np.ndarray  # search states: level camera, target reachable, not visible
+    blind: np.ndarray  # the search states with no target box in view: only context can help there
+    gap_ids: list[int]  # the layout's instances of other classes (class ids) ...
+    gaps: np.ndarray  # ... and each one's 3-D gap to the nearest target instance
+    target_in_view: float
+    turn_score_target: float
 
 
-def pair_measures(
-    scene: Scene, target_map: TargetMap, cosine: np.ndarray, all_boxes: tuple[np.ndarray, np.ndarray] | None = None
-) -> PairMeasures:
-    """The measures of one (scene, target) with one (C, C) cosine table; `all_boxes` is
-    `scene.all_boxes()` when the caller has it already (it is the same for every table)."""
+def pair_context(
+    scene: Scene, target_map: TargetMap, all_boxes: tuple[np.ndarray, np.ndarray] | None = None
+) -> PairContext:
+    """The table-independent part of a pair's measures; `all_boxes` is `scene.all_boxes()` when the
+    caller has it already (it is the same for every target)."""
     n = scene.num_states
     boxes, rows = scene.all_boxes() if all_boxes is None else all_boxes
-    values = target_similarity(cosine, target_map.class_id)[boxes[:, CLASS_ID]]
     mine = boxes[:, CLASS_ID] == target_map.class_id
     seen_target = np.zeros(n, dtype=bool)
     seen_target[rows[mine]] = True
-    best_other, other_x = _strongest_x(boxes[~mine], rows[~mine], values[~mine], n)
     _, target_x = _strongest_x(boxes[mine], rows[mine], np.ones(int(mine.sum())), n)
-
     search = target_map.start_states(scene.graph.level_states())
-    blind = search[~seen_target[search]]  # no target box in view: only context can help
-    steered = blind[best_other[blind] > 0]
     with_target = search[seen_target[search]]
+    gap_ids, gaps = _gaps_to_target(scene, target_map.class_id)
+    return PairContext(
+        scene=scene,
+        target_map=target_map,
+        other_boxes=boxes[~mine],
+        other_rows=rows[~mine],
+        search=search,
+        blind=search[~seen_target[search]],
+        gap_ids=gap_ids,
+        gaps=gaps,
+        target_in_view=float(seen_target[search].mean()) if len(search) else float("nan"),
+        turn_score_target=turn_score(scene, target_map.distance, with_target, target_x[with_target]),
+    )
+
+
+def pair_measures(
+    scene: Scene, target_map: TargetMap, cosine: np.ndarray, context: PairContext | None = None
+) -> PairMeasures:
+    """The measures of one (scene, target) with one (C, C) cosine table; `context` is the pair's
+    `pair_context` when the caller measures it with several tables."""
+    c = pair_context(scene, target_map) if context is None else context
+    values = target_similarity(cosine, target_map.class_id)[c.other_boxes[:, CLASS_ID]]
+    best_other, other_x = _strongest_x(c.other_boxes, c.other_rows, values, scene.num_states)
+    steered = c.blind[best_other[c.blind] > 0]
     distance = target_map.distance
     return PairMeasures(
         scene=scene.name,
         room_type=scene.layout.room_type,
         target=target_map.target,
-        search_states=len(search),
-        layout_rho=layout_rho(scene, target_map.class_id, cosine),
-        target_in_view=float(seen_target[search].mean()) if len(search) else float("nan"),
-        distance_rho=spearman(best_other[blind], distance[blind]),
-        peak_value=float(best_other[blind].mean()) if len(blind) else float("nan"),
+        search_states=len(c.search),
+        layout_rho=spearman(cosine[target_map.class_id, c.gap_ids], c.gaps),
+        target_in_view=c.target_in_view,
+        distance_rho=spearman(best_other[c.blind], distance[c.blind]),
+        peak_value=float(best_other[c.blind].mean()) if len(c.blind) else float("nan"),
         turn_score=turn_score(scene, distance, steered, other_x[steered]),
-        turn_score_target=turn_score(scene, distance, with_target, target_x[with_target]),
+        turn_score_target=c.turn_score_target,
     )
+
+
+def finite_mean(values: Iterable[float]) -> float:
+    """The mean of the finite values; NaN, quietly, when there are none (a measure no state qualifies for)."""
+    a = np.asarray(list(values), dtype=float)
+    finite = a[np.isfinite(a)]
+    return float(finite.mean()) if len(finite) else float("nan")
 
 
 @dataclass(frozen=True)
@@ -202,15 +239,16 @@ def measure_scene(
         tmap = TargetMap(scene, target, config)
         if not tmap.visible.any() or len(tmap.start_states(scene.graph.level_states())) == 0:
             continue
+        context = pair_context(scene, tmap, all_boxes)
         for name, cosine in tables.items():
             rng = np.random.default_rng(seed)
-            nulls = [asdict(pair_measures(scene, tmap, permuted(cosine, rng), all_boxes)) for _ in range(permutations)]
-            shuffled = {m: float(np.nanmean([x[m] for x in nulls])) if nulls else float("nan") for m in MEASURES}
-            yield TableMeasures(name, pair_measures(scene, tmap, cosine, all_boxes), shuffled)
+            nulls = [asdict(pair_measures(scene, tmap, permuted(cosine, rng), context)) for _ in range(permutations)]
+            shuffled = {m: finite_mean(x[m] for x in nulls) for m in MEASURES}
+            yield TableMeasures(name, pair_measures(scene, tmap, cosine, context), shuffled)
         if oracle and tables:
             table = oracle_table(scene, tmap.class_id, len(next(iter(tables.values()))))
             none = {m: float("nan") for m in MEASURES}
-            yield TableMeasures("oracle", pair_measures(scene, tmap, table, all_boxes), none)
+            yield TableMeasures("oracle", pair_measures(scene, tmap, table, context), none)
 
 
 def summarise(results: list[TableMeasures]) -> list[dict]:
@@ -228,8 +266,8 @@ def summarise(results: list[TableMeasures]) -> list[dict]:
         for m in MEASURES:
             real = np.array([getattr(x.real, m) for x in members], dtype=float)
             null = np.array([x.shuffled[m] for x in members], dtype=float)
-            row[m] = float(np.nanmean(real)) if np.isfinite(real).any() else None
-            row[f"{m}_shuffled"] = float(np.nanmean(null)) if np.isfinite(null).any() else None
+            row[m] = finite_mean(real) if np.isfinite(real).any() else None
+            row[f"{m}_shuffled"] = finite_mean(null) if np.isfinite(null).any() else None
         rows.append(row)
     return rows
 
