@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from ctxnav.perception.dataset import DetectorDataConfig, SceneFrames, load_frames, split_scene_ids
-from ctxnav.perception.learned import LearnedDetector
+from ctxnav.perception.learned import BATCH, LearnedDetector
 from ctxnav.perception.metrics import DetectionMetrics, best_f1_threshold, detection_metrics
 from ctxnav.perception.noise import NoiseModel, fit_noise_model
 from ctxnav.perception.training import CHECKPOINT_FILE, DetectorTrainConfig, DetectorTrainer
@@ -32,7 +32,6 @@ from ctxnav.world.scene import WorldConfig
 
 CURVE_FLOOR = 0.01  # detections kept for the precision-recall curve (mAP); F1 uses the detector's threshold
 EVAL_SEED = 1  # evaluation frames are sampled with another seed than the training frames
-BATCH = 32
 
 
 def frame_detections(detector: LearnedDetector, frames: list[SceneFrames], label: str) -> list[np.ndarray]:

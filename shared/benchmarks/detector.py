@@ -46,20 +46,24 @@ def _median_ms(fn, repeats: int) -> float:
 
 
 def bench_inference(frames: np.ndarray, config: DetectorConfig, repeats: int) -> dict:
-    """ms a frame, preprocessing and decoding included, at batch 1 (an actor's one view) and batch 32
-    (a scene labelled in batches)."""
+    """ms a frame, preprocessing and decoding included, at batch 1 (an actor's one view), 8 and 32 (a
+    scene labelled in batches: which size is cheaper a frame)."""
     net = CenterNet(config).fold_batchnorm().to(memory_format=torch.channels_last)
 
     def run(batch: np.ndarray) -> None:
         with torch.inference_mode():
             decode(net(preprocess(batch, config)), config, 0.3)
 
-    batch = frames[:32]
+    def in_batches(size: int) -> None:
+        for a in range(0, 32, size):
+            run(frames[a : a + size])
+
     return {
         "parameters": sum(p.numel() for p in net.parameters()),
         "input": list(config.input_size),
         "ms_batch1": _median_ms(lambda: run(frames[:1]), repeats * 4),
-        "ms_batch32": _median_ms(lambda: run(batch), repeats) / len(batch),
+        "ms_batch8": _median_ms(lambda: in_batches(8), repeats) / 32,  # labelling's batch (`learned.BATCH`)
+        "ms_batch32": _median_ms(lambda: in_batches(32), repeats) / 32,
     }
 
 
@@ -134,10 +138,12 @@ def table(result: dict) -> str:
     w, h = result["frame"]
     lines = [f"detector inference on one thread, {w}x{h} frames (goal: at most 15 ms a 400x300 frame)", ""]
     width = max(len(name) for name in result["inference"])
-    lines.append(f"{'variant':<{width}} {'params':>8} {'input':>9} {'ms (batch 1)':>13} {'ms/frame (batch 32)':>20}")
+    head = f"{'variant':<{width}} {'params':>8} {'input':>9} {'ms (batch 1)':>13}"
+    lines.append(head + f" {'ms/frame (batch 8)':>19} {'ms/frame (batch 32)':>20}")
     for name, r in result["inference"].items():
         size = f"{r['input'][0]}x{r['input'][1]}"
-        lines.append(f"{name:<{width}} {r['parameters']:>8} {size:>9} {r['ms_batch1']:>13.1f} {r['ms_batch32']:>20.1f}")
+        row = f"{name:<{width}} {r['parameters']:>8} {size:>9} {r['ms_batch1']:>13.1f}"
+        lines.append(row + f" {r['ms_batch8']:>19.1f} {r['ms_batch32']:>20.1f}")
     lines.append("")
     for name, t in result["training"].items():
         bf16 = f"{t['bfloat16_ms']:.1f}" if t["bfloat16_ms"] is not None else "n/a (no bfloat16 hardware)"

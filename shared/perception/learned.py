@@ -27,7 +27,8 @@ from ctxnav.world.scene import Scene, WorldConfig
 log = logging.getLogger(__name__)
 
 DEFAULT_THRESHOLD = 0.3  # score threshold when the weights file does not carry one chosen by F1
-BATCH = 32  # frames per forward pass when a scene's detections are computed
+BATCH = 8  # frames per forward pass when a scene's detections are computed: past 8 a stride-4 detector's
+# activations outgrow the caches (12 ms a frame at 1-8, 17-18 at 16-32; the default is flat; docs/benchmarks.md)
 
 
 def detections_to_boxes(detections: np.ndarray) -> np.ndarray:
