@@ -16,6 +16,7 @@ import torch
 
 from ctxnav.perception.centernet import CenterNet, DetectorConfig, decode, detection_loss, make_targets, preprocess
 from ctxnav.perception.dataset import render_frames
+from ctxnav.perception.learned import BATCH
 from ctxnav.perception.training import AugmentConfig, augment, cpu_has_bfloat16
 from ctxnav.world.boxes import PIXELS
 from ctxnav.world.render import RenderConfig
@@ -104,9 +105,9 @@ def bench_scene(scene: Scene, config: DetectorConfig) -> dict:
     """Labelling every state of a scene as `LearnedDetector` does: rendering each frame, then the network."""
     net = CenterNet(config).fold_batchnorm().to(memory_format=torch.channels_last)
     render = network = 0.0
-    for a in range(0, scene.num_states, 32):
+    for a in range(0, scene.num_states, BATCH):
         t0 = time.perf_counter()
-        rgb = np.stack([scene.rgb(s) for s in range(a, min(a + 32, scene.num_states))])
+        rgb = np.stack([scene.rgb(s) for s in range(a, min(a + BATCH, scene.num_states))])
         t1 = time.perf_counter()
         with torch.inference_mode():
             decode(net(preprocess(rgb, config)), config, 0.3)
