@@ -98,6 +98,38 @@ def test_the_gcn_maps_its_inputs_and_every_parameter_learns():
         build_model(GCN, GridConfig())
 
 
+def test_the_quiet_nodes_shortcut_is_the_dense_graph_convolution():
+    """GraphBranch computes the second convolution's product only for nodes that hear the frame;
+    values and every gradient must equal SAVN's dense A relu(X) W on frames where some do and some don't."""
+    torch.manual_seed(0)
+    branch = build_model(GCN, GridConfig(), example_graph(24)).graph
+    scores = torch.zeros(6, C)
+    scores[0, [3, 40]] = torch.tensor([0.2, 0.7])  # two classes in view: their ring neighbours hear it
+    scores[1, 5] = 0.05
+    scores[3] = torch.rand(C)  # everything in view: no node is quiet
+    # frames 2, 4, 5 show nothing: every node quiet
+
+    def dense(scores: torch.Tensor) -> torch.Tensor:
+        b = branch
+        words = b.first(b.word(b.words), b.adjacency)
+        x = torch.relu(words + (scores @ b.adjacency.T).unsqueeze(-1) * b.score)
+        x = torch.relu(b.hidden(x, b.adjacency))
+        return b.readout(b.out(x, b.adjacency).squeeze(-1))
+
+    outputs, gradients = [], []
+    for forward in (branch, dense):
+        branch.zero_grad()
+        y = forward(scores)
+        (y * torch.linspace(-1, 1, y.numel()).view_as(y)).sum().backward()
+        outputs.append(y.detach())
+        gradients.append({name: p.grad.clone() for name, p in branch.named_parameters()})
+    torch.testing.assert_close(outputs[0], outputs[1], rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(outputs[0][0], outputs[0][2])  # the frame's scores matter
+    for name, grad in gradients[1].items():
+        assert grad.abs().sum() > 0, name
+        torch.testing.assert_close(gradients[0][name], grad, rtol=1e-4, atol=1e-6, msg=name)
+
+
 def test_the_graph_travels_with_the_weights(tmp_path):
     model = build_model(GCN, GridConfig(), example_graph(24))
     path = write_checkpoint(tmp_path / "gcn.pt", Checkpoint({}, model.state_dict(), 0, 0))

@@ -11,10 +11,11 @@ import numpy as np
 import torch
 
 from ctxnav.context.grid import GridConfig, build_grid, target_similarity
+from ctxnav.context.relations import class_graph
 from ctxnav.learning.checkpoint import CheckpointDir
 from ctxnav.learning.learner import Learner, LearnerConfig
 from ctxnav.learning.rollout import Rollout
-from ctxnav.models.gcn import example_graph
+from ctxnav.models.gcn import GraphInputs, example_graph
 from ctxnav.models.policies import MODELS, ModelConfig, build_model, example_inputs
 from ctxnav.world.cache import default_cache_dir
 from ctxnav.world.classes import CLASS_INDEX
@@ -50,11 +51,13 @@ def bench_grid(world: WorldConfig, repeats: int = 2000) -> dict:
 def bench_models(batch: int = 16, repeats: int = 200) -> list[dict]:
     """Per model: parameters, inference of one batch (acting), and one learner update (T=5 x batch)."""
     torch.set_num_threads(1)
+    # the GCN's real class graph (how far a frame's classes reach through it sets the model's cost), random words
+    graph = GraphInputs(class_graph().adjacency, example_graph(ModelConfig().embedding_dim).words)
     rows = []
     for name in MODELS:
         if name == "random":
             continue
-        model = build_model(ModelConfig(name=name), GridConfig(), example_graph(ModelConfig().embedding_dim))
+        model = build_model(ModelConfig(name=name), GridConfig(), graph)
         spec = model.spec
         x = example_inputs(spec, 1, batch)
         state = model.initial_state(batch)

@@ -54,7 +54,11 @@ class GraphConvolution(nn.Module):
         self.linear = nn.Linear(in_dim, out_dim)  # W and b, initialised as any FC layer
 
     def forward(self, x: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
-        return adjacency @ (x @ self.linear.weight.T) + self.linear.bias
+        return self.propagate(x @ self.linear.weight.T, adjacency)
+
+    def propagate(self, product: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
+        """A P + b for a product P = X W computed by the caller (GraphBranch's shortcut)."""
+        return adjacency @ product + self.linear.bias
 
 
 class GraphBranch(nn.Module):
@@ -85,6 +89,21 @@ class GraphBranch(nn.Module):
 
     def forward(self, scores: torch.Tensor) -> torch.Tensor:
         words = self.first(self.word(self.words), self.adjacency)  # (C, width)
-        x = torch.relu(words + (scores @ self.adjacency.T).unsqueeze(-1) * self.score)  # (N, C, width)
-        x = torch.relu(self.hidden(x, self.adjacency))
+        heard = scores @ self.adjacency.T  # (N, C): (A s)_i, what node i hears of the frame
+        x = torch.relu(self.hidden.propagate(self._first_layer_times_hidden(words, heard), self.adjacency))
         return self.readout(self.out(x, self.adjacency).squeeze(-1))  # no ReLU: see the module's docstring
+
+    def _first_layer_times_hidden(self, words: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
+        """(N, C, width): relu(words + heard * score) @ W_hidden^T, the second convolution's product.
+
+        That product (C x width x width a frame) is the model's cost. A node that hears nothing
+        ((A s)_i = 0: no class of its neighbourhood in view, about 60% of the nodes of real frames)
+        has the same row in every frame, relu(words_i) W; it is computed once, and only the heard
+        rows per frame: the same function as the dense product (tested), the update about 1.3x
+        faster (docs/gcn.md).
+        """
+        weight = self.hidden.linear.weight
+        quiet = torch.relu(words) @ weight.T  # (C, width)
+        frame, node = heard.nonzero(as_tuple=True)
+        rows = torch.relu(words[node] + heard[frame, node].unsqueeze(-1) * self.score) @ weight.T
+        return quiet.expand(heard.shape[0], -1, -1).index_put((frame, node), rows)

@@ -232,7 +232,9 @@ def example_inputs(
     if spec.target_embedding:
         x[TARGET] = torch.rand(t, b, embedding_dim)
     if spec.class_scores:
-        x[CLASS_SCORES] = torch.rand(t, b, num_classes)
+        # about 9 classes in view, as in real frames (8.5-9.0 on average over three scenes of each room
+        # type): how many nodes hear the frame sets the GCN's cost (GraphBranch)
+        x[CLASS_SCORES] = torch.rand(t, b, num_classes) * (torch.rand(t, b, num_classes) < 9 / num_classes)
     return x
 
 
