@@ -147,3 +147,6 @@ def test_a_resumed_learner_numbers_its_weights_above_every_version_leased_before
     resumed = LearnerService(SMALL_RUN, config)
     assert resumed.learner.updates == first.learner.updates == 0
     assert resumed.learner.version > 700 and resumed.metrics.resumed_updates._value.get() == 0
+    # its /metrics is up before its first broadcast: a scrape then reads the resumed version, not 0
+    shown = resumed.metrics.registry.get_sample_value("ctxnav_weights_version", {"service": "learner"})
+    assert shown == resumed.learner.version

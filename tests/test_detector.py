@@ -20,7 +20,7 @@ from ctxnav.perception.centernet import (
     preprocess,
 )
 from ctxnav.perception.dataset import DetectorDataConfig, render_frames, scene_frames, split_scene_ids
-from ctxnav.perception.learned import LearnedDetector, detections_to_boxes, load_detector
+from ctxnav.perception.learned import BATCH, LearnedDetector, detections_to_boxes, load_detector
 from ctxnav.perception.training import CHECKPOINT_FILE, AugmentConfig, DetectorTrainConfig, DetectorTrainer, augment
 from ctxnav.world.boxes import CLASS_ID, PIXELS, X1, X2, Y1, Y2, boxes_from_segmentation
 from ctxnav.world.scene import Scene
@@ -185,7 +185,9 @@ def test_detections_cache_and_reload_to_the_same_grid(frames, small_world, tmp_p
         np.testing.assert_array_equal(
             build_grid(first[s], similarity, 160, 120), build_grid(again.detect(scene, s), similarity, 160, 120)
         )
-    direct = detector.frames(np.stack([scene.rgb(0)]))[0]
+    # the network run on the labelling's first batch: the cached rows are its rows (a batch of another
+    # size can round a near-tied score of this 2-step detector differently: oneDNN blocks by batch)
+    direct = detector.frames(np.stack([scene.rgb(s) for s in range(min(BATCH, scene.num_states))]))[0]
     assert np.array_equal(direct, first[0])
     other = LearnedDetector(weights, threshold=0.5, cache_dir=tmp_path / "cache")
     other.detect(scene, 0)

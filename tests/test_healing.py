@@ -36,7 +36,8 @@ def test_the_short_soak_kills_every_kind_of_child_and_the_cluster_heals_each_tim
     for kill in soak["learner_kills"]:  # it resumed from a checkpoint at most a period old, and learned again
         assert "recovery_seconds" in kill, (kill, logs)
         assert kill["lost_updates"] >= 0 and kill["lost_seconds"] <= CHECKPOINT_SECONDS + 5, kill
-    assert soak["version_monotonic"] and soak["versions_sampled"] > 30, logs  # over both learner restarts
+    assert soak["version_monotonic"], logs  # over both learner restarts (a restarted learner's /metrics included)
+    assert soak["versions_sampled"] > 30, (soak["versions_sampled"], logs)
     assert soak["frames"] > soak["learner_kills"][-1]["resumed_frames"]
     assert soak["messages_dropped"] == 0 and soak["checkpoint_failures"] == 0
 

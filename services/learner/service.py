@@ -98,6 +98,8 @@ class LearnerService(Service):
         if leased and leased >= self.learner.version:  # versions up to the lease may have been broadcast already
             self.learner.version = leased + 1
             self.log.info("weights versions continue from %d, above every version leased before", leased + 1)
+        # /metrics is served before the first broadcast: a scrape then must not read a restarted learner's 0
+        self.metrics.weights_version.set(self.learner.version)
 
     def _show_progress(self) -> None:
         self.metrics.run_frames.set(self.learner.frames)
