@@ -54,6 +54,7 @@ class ClusterConfig(RestartPolicy):
     actors: int | None = None  # actor processes (None: one per CPU beyond the first, the learner's)
     zenoh_port: int = 7447  # the learner's loopback endpoint port
     eval_every_frames: int = 500_000  # learned frames between evaluations
+    eval_episodes: int = 5  # fixed episodes per scene and target in each evaluation (the paper's final one: 250)
     validation: bool = False  # the evaluator also runs the validation scenes and keeps eval/best.pt
     max_seconds: float | None = None  # stop the cluster after this long (None: at the frame budget, or Ctrl-C)
     status_seconds: float = 10.0  # seconds between status lines
@@ -112,6 +113,7 @@ def service_configs(config: ClusterConfig, actors: int) -> dict[str, tuple[str, 
                 metrics_port=config.metrics_port + EVALUATOR_OFFSET,
                 out_dir=str(run_dir / "eval"),
                 every_frames=config.eval_every_frames,
+                episodes_per_pair=config.eval_episodes,
                 validation=config.validation,
             ),
         ),
