@@ -233,3 +233,20 @@ def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_
     assert "ours_grid (ours, not the paper's)" in (run / "results.md").read_text()
     third = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120)  # all done: nothing to run
     assert third.returncode == 0 and "cell 2 of 2 (ours_grid/seed0): done already" in third.stderr
+
+
+def test_the_broad_rooms_claim_is_checked_for_the_paper_rows_and_for_the_grid_only_pair(tmp_path):
+    run = tmp_path / "run"
+    rooms = {"living_room": 0.6, "bedroom": 0.5, "kitchen": 0.2}
+    fake_result(run / "cells/ours_grid/seed0", "ours_grid (ours, not the paper's)", rooms)
+    below = {"living_room": 0.4, "bedroom": 0.3, "kitchen": 0.9}  # below in the broad rooms only
+    fake_result(run / "cells/ours_grid_no_context/seed0", "ours_grid w/o context (ours)", below)
+
+    def claims() -> list[str]:
+        return [x for x in render_report(run, tmp_path / "results.md").splitlines() if "in the broad rooms" in x]
+
+    paper, grid = claims()
+    assert paper.endswith("| not run |") and "grid-only" in grid and grid.endswith("| holds |")
+    assert "living room" in grid and "bedroom" in grid and "kitchen" not in grid.split("|")[2]
+    fake_result(run / "cells/ours_grid_no_context/seed0", "ours_grid w/o context (ours)", {**below, "living_room": 0.8})
+    assert claims()[1].endswith("| does not hold |")

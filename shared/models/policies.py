@@ -69,6 +69,7 @@ MODELS: dict[str, ModelSpec] = {
     "gcn": ModelSpec(False, True, True, class_scores=True),
     "ours_depth": ModelSpec(True, True, False, depth=True),
     "ours_grid_depth": ModelSpec(True, False, False, depth=True),
+    "ours_grid_no_context": ModelSpec(True, False, False, with_context=False),  # grids of the target only
 }
 
 

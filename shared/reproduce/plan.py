@@ -79,6 +79,14 @@ ROWS: tuple[Row, ...] = (
     # The paper's named future work for done failures (the target in view but too far): a depth channel.
     Row("ours_gt_depth", "Ours (GT + depth; ours)", "ours_depth", paper=False),
     Row("ours_grid_depth", "ours_grid + depth (ours)", "ours_grid_depth", embedding="spatial", paper=False),
+    # Context against none where it is cheapest to train far: grid-only models learn at about 5,000 frames/s
+    Row(
+        "ours_grid_no_context",
+        "ours_grid w/o context (ours)",
+        "ours_grid_no_context",
+        embedding="spatial",
+        paper=False,
+    ),
     Row(
         "ours_gt_025",
         "Ours (GT) @ 0.25m",

@@ -301,15 +301,20 @@ def _gap(a: str, b: str, points: float, split: str = UNSEEN, mode: str = "done")
     return check
 
 
-def _broad_rooms(get):
-    fa, fb = get("Ours (GT)", UNSEEN, "done"), get("Ours (GT & w/o context)", UNSEEN, "done")
-    if fa is None or fb is None:
-        return None
-    rooms = [r for r in ("living_room", "bedroom") if r in fa.rooms and r in fb.rooms]
-    if not rooms:
-        return None
-    text = ", ".join(f"{r.replace('_', ' ')} {fa.rooms[r][1]:.1f}% vs {fb.rooms[r][1]:.1f}%" for r in rooms)
-    return text, all(fa.rooms[r][1] > fb.rooms[r][1] for r in rooms)
+def _broad_rooms(a: str, b: str) -> Callable:
+    """Row a above row b in success on unseen scenes in each broad room type (living room, bedroom)."""
+
+    def check(get):
+        fa, fb = get(a, UNSEEN, "done"), get(b, UNSEEN, "done")
+        if fa is None or fb is None:
+            return None
+        rooms = [r for r in ("living_room", "bedroom") if r in fa.rooms and r in fb.rooms]
+        if not rooms:
+            return None
+        text = ", ".join(f"{r.replace('_', ' ')} {fa.rooms[r][1]:.1f}% vs {fb.rooms[r][1]:.1f}%" for r in rooms)
+        return text, all(fa.rooms[r][1] > fb.rooms[r][1] for r in rooms)
+
+    return check
 
 
 def _discretisation(get):
@@ -389,7 +394,9 @@ CLAIMS = (
     Claim("Ours (GT) above GCN by >= 20 points of success on unseen scenes (paper 55.9 vs 17.4)",
           _gap("Ours (GT)", "GCN", 20)),
     Claim("Ours (GT) above Ours (GT & w/o context) in the broad rooms, living room and bedroom (paper 49.9 vs"
-          " 39.7, 49.0 vs 38.3)", _broad_rooms),
+          " 39.7, 49.0 vs 38.3)", _broad_rooms("Ours (GT)", "Ours (GT & w/o context)")),
+    Claim("The same for grid-only models (ours): ours_grid above ours_grid w/o context in the broad rooms",
+          _broad_rooms("ours_grid (ours, not the paper's)", "ours_grid w/o context (ours)")),
     Claim("Known scenes far easier than unseen ones for Ours (GT) (paper 95.7 vs 55.9)",
           lambda get: _gap_splits(get)),
     Claim("Without the Done signal success rises (paper Ours (GT) 71.8 vs 55.9)", _no_done_easier),
