@@ -62,6 +62,12 @@ class ClusterConfig(RestartPolicy):
     # actors' from 10 above (the defaults are what deploy/prometheus.yml scrapes; move them to run two clusters on
     # one host)
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("eval_every_frames", "eval_episodes"):  # checked here, where the flags' names are
+            if getattr(self, name) < 1:
+                raise ValueError(f"cluster {name} must be >= 1, got {getattr(self, name)}")
+
 
 def write_actor_targets(path: Path, ports: list[int]) -> None:
     """The actors' /metrics addresses as a Prometheus file_sd targets file: the config's static list

@@ -60,6 +60,8 @@ def test_flags_and_a_service_config_file_build_the_config(tmp_path):
     assert config_from_flags(LearnerServiceConfig, args).endpoints() == (("tcp/0.0.0.0:7447",), ())
     with pytest.raises(ValueError, match="inbox_size must be > 0"):
         config_from_flags(LearnerServiceConfig, build_parser("learner").parse_args(["learner", "--inbox-size", "0"]))
+    with pytest.raises(ValueError, match="cluster eval_episodes must be >= 1, got 0"):
+        config_from_flags(ClusterConfig, build_parser("cluster").parse_args(["cluster", "--eval-episodes", "0"]))
 
 
 def test_experiment_flags_take_the_nested_fields_documentation_and_default():
