@@ -175,7 +175,8 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
     err_path = tmp_path / "cluster.err"
     cmd = [sys.executable, "-m", "ctxnav.services.cli", "cluster", "--actors", "1"]
     # --eval-every-frames 2000: the evaluator reports soon and is evaluating again when Ctrl-C comes;
-    # --eval-episodes 20: an evaluation lasts long enough (about 10 s) that Ctrl-C lands inside one
+    # --eval-episodes 20: an evaluation lasts long enough (18 s in the suite, against 3 s at the default 5)
+    # that Ctrl-C lands inside one
     cmd += ["--zenoh-port", str(free_port()), "--eval-every-frames", "2000", "--eval-episodes", "20"]
     cmd += ["--max-seconds", "240", *EXPERIMENT]
     with open(err_path, "w") as err:
