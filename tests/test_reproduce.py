@@ -16,9 +16,10 @@ import pytest
 
 from ctxnav.learning.checkpoint import CheckpointDir
 from ctxnav.learning.measures import summarize
+from ctxnav.learning.plots import Line, curve_image
 from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.reproduce.plan import ReproduceConfig, evaluated_detector, get_row, plan_cells
-from ctxnav.reproduce.report import render_report
+from ctxnav.reproduce.report import PALETTE, render_report, row_look
 from ctxnav.reproduce.results import RESULT_FILE, bootstrap_average, find_results, read_episodes, write_result
 from ctxnav.services.processes import scrape
 from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
@@ -182,6 +183,19 @@ def learned_frames() -> float:
 
 
 @pytest.mark.cluster
+def test_the_curves_tell_every_row_apart_past_the_palette():
+    looks = [row_look(k) for k in range(2 * len(PALETTE))]
+    assert len(set(looks)) == len(looks)  # colour alone repeats after len(PALETTE) rows; the dashes do not
+    points = [{"frames": 0, "a": 0.0}, {"frames": 1e6, "a": 1.0}]
+
+    def painted(dashed: bool) -> int:
+        image = curve_image(points, "", (Line("a", "", (0, 0, 255), 2, dashed),), x_key="frames", x_unit=(1e6, "M"))
+        return int(((image[..., 2] > 200) & (image[..., 0] < 80)).sum())
+
+    solid, dashed = painted(False), painted(True)
+    assert 0.3 * solid < dashed < 0.7 * solid  # about half the line is drawn
+
+
 def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_path):
     run = tmp_path / "run"
     port = 7650

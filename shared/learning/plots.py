@@ -22,9 +22,22 @@ class Line:
     label: str
     colour: tuple[int, int, int]  # BGR
     thickness: int = 2
+    dashed: bool = False  # tells apart lines that share a colour (a plot with more lines than colours)
 
 
 TRAINING_LINES = (Line("success", "success", (60, 160, 60)), Line("spl", "SPL", (200, 90, 40)))
+
+
+def _polyline(img: np.ndarray, points: np.ndarray, line: Line, dash: int = 8) -> None:
+    """`points` joined in `line`'s look; a dashed line draws every other `dash` pixels of each segment."""
+    if not line.dashed:
+        cv2.polylines(img, [points.astype(np.int32)], False, line.colour, line.thickness, cv2.LINE_AA)
+        return
+    for a, b in zip(points[:-1].astype(float), points[1:].astype(float), strict=True):
+        pieces = max(1, int(np.hypot(*(b - a)) // dash))
+        for i in range(0, pieces, 2):
+            p, q = a + (b - a) * i / pieces, a + (b - a) * (i + 1) / pieces
+            cv2.line(img, tuple(p.astype(int)), tuple(q.astype(int)), line.colour, line.thickness, cv2.LINE_AA)
 
 
 def curve_image(
@@ -61,9 +74,9 @@ def curve_image(
     for k, line in enumerate(lines):
         drawn = np.array([xy(p[x_key], p[line.key]) for p in points if line.key in p], np.int32)
         if len(drawn):
-            cv2.polylines(img, [drawn], False, line.colour, line.thickness, cv2.LINE_AA)
+            _polyline(img, drawn, line)
         lx, ly = left + (k % 3) * (w // 3), 40 + 18 * (k // 3)  # the legend, three to a row
-        cv2.line(img, (lx, ly - 4), (lx + 20, ly - 4), line.colour, line.thickness, cv2.LINE_AA)
+        _polyline(img, np.array([(lx, ly - 4), (lx + 20, ly - 4)]), line, dash=4)
         cv2.putText(img, line.label, (lx + 26, ly), _FONT, 0.42, (40, 40, 40), 1, cv2.LINE_AA)
     cv2.putText(img, title, (left, 22), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     return img

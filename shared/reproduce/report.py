@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,7 @@ SPLIT_TITLES = {
     UNSEEN_TARGETS: "Unknown scenes & unknown objects",
 }
 VALIDATION = "validation_scenes_known_targets"
-PALETTE = (  # BGR, one per row in the curves
+PALETTE = (  # BGR, one per row in the curves; rows past its length draw dashed (`row_look`)
     (40, 40, 200), (200, 90, 40), (60, 160, 60), (160, 60, 160), (40, 160, 220), (120, 120, 30),
     (30, 120, 240), (140, 140, 140), (0, 0, 0), (200, 160, 0), (90, 30, 120), (20, 200, 140),
 )  # fmt: skip
@@ -250,6 +250,12 @@ def random_check(rows: list[Row]) -> list[str]:
     ]
 
 
+def row_look(k: int) -> tuple[tuple[int, int, int], int, bool]:
+    """The k-th row's curve (colour, thickness, dashed): solid through the palette, then dashed,
+    so that up to twice the palette's length of rows all look different."""
+    return PALETTE[k % len(PALETTE)], 2, (k // len(PALETTE)) % 2 == 1
+
+
 def curves_image(rows: list[Row]) -> np.ndarray | None:
     """Validation success (top) and SPL (bottom) against frames for every trained row (seed 0),
     from the evaluator's records in each cell's eval/results.jsonl."""
@@ -265,13 +271,13 @@ def curves_image(rows: list[Row]) -> np.ndarray | None:
                 if "success" in overall:
                     points.append({"frames": evaluation["frames"], f"{row.label}": overall["success"]}
                                   | {f"{row.label}/spl": overall["spl"]})  # fmt: skip
-            lines.append(Line(row.label, row.label, PALETTE[k % len(PALETTE)], 2))
+            lines.append(Line(row.label, row.label, *row_look(k)))
     if not points:
         return None
     points.sort(key=lambda p: p["frames"])
     success = curve_image(points, "validation success vs frames (seed 0)", tuple(lines), x_key="frames",
                           x_unit=(1e6, "million frames"), width=1000, height=440)  # fmt: skip
-    spl_lines = tuple(Line(f"{line.key}/spl", line.label, line.colour, 2) for line in lines)
+    spl_lines = tuple(replace(line, key=f"{line.key}/spl") for line in lines)
     spl = curve_image(points, "validation SPL vs frames (seed 0)", spl_lines, x_key="frames",
                       x_unit=(1e6, "million frames"), width=1000, height=440)  # fmt: skip
     return np.vstack([success, spl])
