@@ -182,7 +182,6 @@ def learned_frames() -> float:
         return 0.0
 
 
-@pytest.mark.cluster
 def test_the_curves_tell_every_row_apart_past_the_palette():
     looks = [row_look(k) for k in range(2 * len(PALETTE))]
     assert len(set(looks)) == len(looks)  # colour alone repeats after len(PALETTE) rows; the dashes do not
@@ -196,6 +195,7 @@ def test_the_curves_tell_every_row_apart_past_the_palette():
     assert 0.3 * solid < dashed < 0.7 * solid  # about half the line is drawn
 
 
+@pytest.mark.cluster
 def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_path):
     run = tmp_path / "run"
     port = 7650
