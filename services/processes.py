@@ -54,13 +54,23 @@ PR_SET_PDEATHSIG = 1  # prctl(2): the signal a child gets when the thread that s
 _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None  # loaded before any fork
 
 
-def _child_setup(nice: int) -> Callable[[], None]:
+AUTOGROUP = Path("/proc/self/autogroup")  # Linux's scheduler autogroup of this process's session
+
+
+def _child_setup(nice: int, own_session: bool) -> Callable[[], None]:
     """What a service's child runs before exec: its niceness, and on Linux a SIGTERM when its parent
-    dies, so a launcher killed with kill -9 leaves no service behind (they checkpoint and exit)."""
+    dies, so a launcher killed with kill -9 leaves no service behind (they checkpoint and exit).
+
+    Where Linux shares the CPU out by session first (the scheduler's autogroups, on by default in
+    many kernels), a nice only ranks a process inside its own session: a child started in a session
+    of its own would compete as an equal with the others whatever its nice. So such a child also
+    gives its nice to its session's autogroup, which ranks the session."""
 
     def setup() -> None:
         if nice:
             os.nice(nice)
+            if own_session and AUTOGROUP.exists():
+                AUTOGROUP.write_text(str(nice))
         if _LIBC is not None:
             _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
@@ -92,7 +102,7 @@ class ServiceProcess(subprocess.Popen):
                 stderr=subprocess.STDOUT,
                 env=dict(env) if env is not None else None,
                 start_new_session=new_session,
-                preexec_fn=_child_setup(nice),
+                preexec_fn=_child_setup(nice, own_session=new_session),
             )
 
 

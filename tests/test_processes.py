@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from ctxnav.services.processes import ServiceProcess
+
 PARENT = r"""
 import sys, time
 from ctxnav.services.processes import ServiceProcess
@@ -48,3 +50,31 @@ def exited(pid: int) -> bool:
         return "State:\tZ" in Path(f"/proc/{pid}/status").read_text()
     except FileNotFoundError:
         return True
+
+
+@pytest.mark.skipif(not Path("/proc/self/autogroup").exists(), reason="the kernel has no scheduler autogroups")
+def test_a_niced_service_in_a_session_of_its_own_niced_its_session_too(tmp_path):
+    """With autogroups the CPU is shared out by session first, so a niced evaluator in its own
+    session (how the launcher starts it) would otherwise take as much as the learner."""
+    sleeper = [sys.executable, "-c", "import time; time.sleep(30)"]
+    ours = Path("/proc/self/autogroup").read_text()
+    started = {
+        own: ServiceProcess(f"own{own}", sleeper, tmp_path / f"{own}.log", new_session=own, nice=10)
+        for own in (True, False)
+    }
+    try:
+        time.sleep(0.5)  # exec'd
+        for process in started.values():
+            assert os.getpriority(os.PRIO_PROCESS, process.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10)
+        own_group = Path(f"/proc/{started[True].pid}/autogroup").read_text()
+        assert own_group != ours and own_group.split()[-2:] == ["nice", "10"]
+        # a child left in our session leaves its autogroup (ours, the launcher's) as it was
+        assert (
+            Path(f"/proc/{started[False].pid}/autogroup").read_text()
+            == ours
+            == Path("/proc/self/autogroup").read_text()
+        )
+    finally:
+        for process in started.values():
+            process.kill()
+            process.wait()
