@@ -53,7 +53,7 @@ def exited(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/self/autogroup").exists(), reason="the kernel has no scheduler autogroups")
-def test_a_niced_service_in_a_session_of_its_own_niced_its_session_too(tmp_path):
+def test_a_niced_service_in_a_session_of_its_own_nices_its_session_too(tmp_path):
     """With autogroups the CPU is shared out by session first, so a niced evaluator in its own
     session (how the launcher starts it) would otherwise take as much as the learner."""
     sleeper = [sys.executable, "-c", "import time; time.sleep(30)"]

@@ -250,10 +250,10 @@ def random_check(rows: list[Row]) -> list[str]:
     ]
 
 
-def row_look(k: int) -> tuple[tuple[int, int, int], int, bool]:
-    """The k-th row's curve (colour, thickness, dashed): solid through the palette, then dashed,
-    so that up to twice the palette's length of rows all look different."""
-    return PALETTE[k % len(PALETTE)], 2, (k // len(PALETTE)) % 2 == 1
+def row_look(k: int) -> tuple[tuple[int, int, int], bool]:
+    """The k-th row's curve (colour, dashed): solid through the palette, then dashed, so that up to
+    twice the palette's length of rows all look different."""
+    return PALETTE[k % len(PALETTE)], (k // len(PALETTE)) % 2 == 1
 
 
 def curves_image(rows: list[Row]) -> np.ndarray | None:
@@ -271,7 +271,8 @@ def curves_image(rows: list[Row]) -> np.ndarray | None:
                 if "success" in overall:
                     points.append({"frames": evaluation["frames"], f"{row.label}": overall["success"]}
                                   | {f"{row.label}/spl": overall["spl"]})  # fmt: skip
-            lines.append(Line(row.label, row.label, *row_look(k)))
+            colour, dashed = row_look(k)
+            lines.append(Line(row.label, row.label, colour, dashed=dashed))
     if not points:
         return None
     points.sort(key=lambda p: p["frames"])
