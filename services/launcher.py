@@ -56,6 +56,8 @@ class ClusterConfig(RestartPolicy):
     eval_every_frames: int = 500_000  # learned frames between evaluations
     eval_episodes: int = 5  # fixed episodes per scene and target in each evaluation (the paper's final one: 250)
     validation: bool = False  # the evaluator also runs the validation scenes and keeps eval/best.pt
+    eval_nice: int = 10  # the evaluator's niceness (0-19): acting and learning come first on a busy machine, where
+    # at 10 it gets about a tenth of a core beside busy ones; 0 where evaluations should keep pace (a host of its own)
     max_seconds: float | None = None  # stop the cluster after this long (None: at the frame budget, or Ctrl-C)
     status_seconds: float = 10.0  # seconds between status lines
     metrics_port: int = LEARNER_METRICS  # the learner's /metrics; the launcher's is 1 above, the evaluator's 2, the
@@ -67,6 +69,8 @@ class ClusterConfig(RestartPolicy):
         for name in ("eval_every_frames", "eval_episodes"):  # checked here, where the flags' names are
             if getattr(self, name) < 1:
                 raise ValueError(f"cluster {name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.eval_nice <= 19:
+            raise ValueError(f"cluster eval_nice must be in 0..19, got {self.eval_nice}")
 
 
 def write_actor_targets(path: Path, ports: list[int]) -> None:
@@ -181,7 +185,7 @@ def run_cluster(
             experiment=experiment_file if service == "learner" else None,
             log_path=logs / f"{name}.log",
             new_session=True,
-            nice=10 if service == "evaluator" else 0,  # acting and learning come first on a busy machine
+            nice=config.eval_nice if service == "evaluator" else 0,
             append=restart,
         )
 

@@ -62,6 +62,9 @@ def test_flags_and_a_service_config_file_build_the_config(tmp_path):
         config_from_flags(LearnerServiceConfig, build_parser("learner").parse_args(["learner", "--inbox-size", "0"]))
     with pytest.raises(ValueError, match="cluster eval_episodes must be >= 1, got 0"):
         config_from_flags(ClusterConfig, build_parser("cluster").parse_args(["cluster", "--eval-episodes", "0"]))
+    with pytest.raises(ValueError, match="cluster eval_nice must be in 0..19, got 20"):
+        config_from_flags(ClusterConfig, build_parser("cluster").parse_args(["cluster", "--eval-nice", "20"]))
+    assert config_from_flags(ClusterConfig, build_parser("cluster").parse_args(["cluster"])).eval_nice == 10
 
 
 def test_experiment_flags_take_the_nested_fields_documentation_and_default():

@@ -176,8 +176,10 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
     cmd = [sys.executable, "-m", "ctxnav.services.cli", "cluster", "--actors", "1"]
     # --eval-every-frames 2000: the evaluator reports soon and is evaluating again when Ctrl-C comes;
     # --eval-episodes 20: an evaluation lasts long enough (18 s in the suite, against 3 s at the default 5)
-    # that Ctrl-C lands inside one
+    # that Ctrl-C lands inside one; --eval-nice 0: at the default 10 the evaluator gets about a tenth of a
+    # core beside the busy learner and actor on 2 cores, and its first report came after the 90 s below
     cmd += ["--zenoh-port", str(free_port()), "--eval-every-frames", "2000", "--eval-episodes", "20"]
+    cmd += ["--eval-nice", "0"]
     cmd += ["--max-seconds", "240", *EXPERIMENT]
     with open(err_path, "w") as err:
         cluster = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=err)
@@ -189,7 +191,9 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
         tails += [f"--- {p.name}:\n{p.read_text()[-1500:]}" for p in sorted((run_dir / "logs").glob("*.log"))]
         return "\n".join(tails)
 
-    def wait_for(what: str, condition, timeout: float, watch: tuple[str, ...] = ("cluster", "prometheus")) -> None:
+    def wait_for(
+        what: str, condition, timeout: float, watch: tuple[str, ...] = ("cluster", "prometheus"), detail=None
+    ) -> None:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if condition():
@@ -198,7 +202,8 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
                 proc = {"cluster": cluster, "prometheus": prometheus.proc}[name]
                 assert proc.poll() is None, f"{what}: {name} exited with {proc.returncode}\n{logs()}"
             time.sleep(0.5)
-        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}\n{logs()}")
+        still = f" (still: {detail()})" if detail else ""
+        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}{still}\n{logs()}")
 
     def query(expr: str) -> dict:
         answer = prometheus.get("/api/v1/query", query=expr)
@@ -216,6 +221,9 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
         expected = ["ctxnav.services.actor", "ctxnav.services.evaluator", "ctxnav.services.learner"]
         wait_for(f"the cluster's services to be {expected}", lambda: services() == expected, timeout=10)
         started = children(cluster.pid)  # the services
+        service_pids = {m[1]: pid for pid in started if (m := re.search(r"ctxnav\.services\.(\w+)", cmdline(pid)))}
+        niceness = {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in service_pids.items()}
+        assert niceness["evaluator"] == niceness["learner"], f"--eval-nice 0 not applied: {niceness}"
         # file-based discovery: the targets file lists exactly the actor started, and Prometheus
         # reads it (8 static + 1 discovered) but scrapes 9110, listed in both, once
         targets_file = run_dir / ACTOR_TARGETS
@@ -252,7 +260,7 @@ def test_the_cluster_is_scraped_by_prometheus_answers_the_dashboard_and_stops_on
         def empty() -> list[str]:
             return [f"{title}: {expr}" for title, expr, _ in must_have_data if not query(expr)["result"]]
 
-        wait_for("data for every dashboard panel", lambda: not empty(), timeout=90)
+        wait_for("data for every dashboard panel", lambda: not empty(), timeout=90, detail=empty)
         for title, expr, legend in must_have_data:
             for series in query(expr)["result"]:
                 missing = set(re.findall(r"\{\{\s*(\w+)\s*\}\}", legend)) - set(series["metric"])
