@@ -56,6 +56,20 @@ def cell_folder(config: ReproduceConfig, cell: Cell) -> Path:
     return Path(config.run_dir) / "cells" / cell.row.name / f"seed{cell.seed}"
 
 
+def cell_cluster(config: ReproduceConfig, cell: Cell) -> ClusterConfig:
+    """The cluster that trains the cell: the evaluator on the validation scenes, at the plan's niceness."""
+    return ClusterConfig(
+        run=f"reproduce-{cell.row.name}-s{cell.seed}",
+        run_dir=str(cell_folder(config, cell)),
+        actors=config.actors,
+        zenoh_port=config.zenoh_port,
+        metrics_port=config.metrics_port,
+        eval_every_frames=config.eval_every_frames,
+        validation=True,
+        eval_nice=config.eval_nice,
+    )
+
+
 def trained_frames(folder: Path) -> int:
     """Frames learned by the cell's newest resumable checkpoint (0: none)."""
     found = CheckpointDir(folder / "checkpoints").latest(resumable=True)
@@ -172,20 +186,10 @@ class PlanRunner:
                     f" {fps:.0f} fps | ETA cell {cell_eta}, plan training {plan_eta} | version"
                     f" {metrics.get('ctxnav_weights_version', 0):.0f}")  # fmt: skip
 
-        cfg = self.config
-        cluster = ClusterConfig(
-            run=f"reproduce-{cell.row.name}-s{cell.seed}",
-            run_dir=str(folder),
-            actors=cfg.actors,
-            zenoh_port=cfg.zenoh_port,
-            metrics_port=cfg.metrics_port,
-            eval_every_frames=cfg.eval_every_frames,
-            validation=True,
-        )
-        _wait_port_free(cfg.zenoh_port, PORT_WAIT_SECONDS)
+        _wait_port_free(self.config.zenoh_port, PORT_WAIT_SECONDS)
         start = time.monotonic()
         try:
-            if run_cluster(cell.experiment, cluster, status) != 0:
+            if run_cluster(cell.experiment, cell_cluster(self.config, cell), status) != 0:
                 raise SystemExit(f"reproduce: cell {cell.name} stopped on a child that kept dying (its log is above)")
         finally:
             spent = _train_seconds(folder) + time.monotonic() - start

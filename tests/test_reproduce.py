@@ -22,6 +22,7 @@ from ctxnav.reproduce.plan import ReproduceConfig, evaluated_detector, get_row, 
 from ctxnav.reproduce.report import PALETTE, render_report, row_look
 from ctxnav.reproduce.results import RESULT_FILE, bootstrap_average, find_results, read_episodes, write_result
 from ctxnav.services.processes import scrape
+from ctxnav.services.reproduce import cell_cluster
 from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
 
 REPO = Path(__file__).parent.parent
@@ -57,6 +58,18 @@ def test_the_plan_follows_the_paper_split_and_brings_in_the_rows_it_needs():
         ReproduceConfig(only=("ours_best",))
     with pytest.raises(ValueError, match="reproduce.episodes"):
         ReproduceConfig(episodes=0)
+
+
+def test_a_cell_trains_on_a_cluster_whose_evaluator_keeps_pace_on_the_validation_scenes(tmp_path):
+    config = ReproduceConfig(only=("ours_grid",), run_dir=str(tmp_path), budget_frames=1000, evaluations=4)
+    cell = plan_cells(config)[0]
+    cluster = cell_cluster(config, cell)
+    assert cluster.run_dir == str(tmp_path / "cells/ours_grid/seed0") and cluster.validation
+    # the evaluator's validation points choose the reported weights: an equal share, not the cluster's nice 10
+    assert (cluster.eval_nice, cluster.eval_every_frames) == (0, 250)
+    assert cell_cluster(ReproduceConfig(only=("ours_grid",), eval_nice=5), cell).eval_nice == 5
+    with pytest.raises(ValueError, match="reproduce.eval_nice must be in 0..19, got -1"):
+        ReproduceConfig(eval_nice=-1)
 
 
 def test_a_noise_trained_row_labels_with_the_detector_only_the_scenes_it_is_evaluated_on(tmp_path, monkeypatch):

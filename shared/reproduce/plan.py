@@ -140,6 +140,8 @@ class ReproduceConfig:
     actors: int | None = None  # actor processes per cell (None: one per CPU beyond the learner's)
     zenoh_port: int = 7447  # the cells' learner endpoint on 127.0.0.1
     metrics_port: int = 9100  # the cells' learner /metrics (evaluator +2, actors +10): move it beside another cluster
+    eval_nice: int = 0  # the cells' evaluator niceness (0-19): an equal share, since its validation points choose
+    # the reported weights and draw the curves (the cluster's default 10 leaves it a tenth of a core beside busy ones)
     detector: str | None = None  # "learned:PATH": the detector of the Ours rows (without it they are left out)
     noise_model: str | None = None  # "noisy:PATH": a `ctxnav detector fit-noise` model of that detector, for the
     # noise-trained row (without it that row is left out)
@@ -148,6 +150,8 @@ class ReproduceConfig:
         for name in ("budget_frames", "seeds", "main_seeds", "episodes", "evaluations"):
             if getattr(self, name) < 1:
                 raise ValueError(f"reproduce.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.eval_nice <= 19:
+            raise ValueError(f"reproduce.eval_nice must be in 0..19, got {self.eval_nice}")
         for name in self.only:
             get_row(name)
         for room in self.rooms:
