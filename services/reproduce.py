@@ -43,13 +43,12 @@ from ctxnav.models.features import precompute_features
 from ctxnav.perception.learned import precompute_detections
 from ctxnav.reproduce.plan import Cell, ReproduceConfig, evaluated_detector, plan_cells
 from ctxnav.reproduce.report import render_report
-from ctxnav.reproduce.results import RESULT_FILE, Played, machine, write_result
+from ctxnav.reproduce.results import OFFERED_FILE, RESULT_FILE, Played, machine, write_result
 from ctxnav.services.launcher import ClusterConfig, run_cluster
 from ctxnav.storage import write_json, write_text
 
 PORT_WAIT_SECONDS = 60.0  # a previous cell's learner (killed with its launcher) may take this long to checkpoint
 TRAIN_FILE = "train.json"  # a cell's accumulated training wall time, over resumes
-OFFERED_FILE = "final-offered.json"  # the final weights were scored on validation and offered to best.pt
 
 
 def cell_folder(config: ReproduceConfig, cell: Cell) -> Path:
@@ -217,9 +216,10 @@ class PlanRunner:
                 cell.experiment, EvalConfig(splits=(VALIDATION,), done_modes=(True,), seed=cell.seed)
             )
             print(f"{cell.name}: scoring the final weights on the validation scenes", file=sys.stderr)
-            score = suite.evaluate(model, progress_seconds=10.0)[VALIDATION]["done"]["overall"]["spl"]
-            best.offer(score, model, cell.experiment, final.version, final.frames)
-            write_json(folder / OFFERED_FILE, {"version": final.version, "validation_spl": score})
+            overall = suite.evaluate(model, progress_seconds=10.0)[VALIDATION]["done"]["overall"]
+            best.offer(overall["spl"], model, cell.experiment, final.version, final.frames)
+            offered = {"version": final.version, "frames": final.frames, "validation_spl": overall["spl"]}
+            write_json(folder / OFFERED_FILE, offered | {"validation": overall})
         return read_checkpoint(best.path)
 
     def _evaluate(self, k: int, cell: Cell, folder: Path) -> None:

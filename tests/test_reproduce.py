@@ -14,13 +14,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ctxnav.evaluation import VALIDATION
 from ctxnav.learning.checkpoint import CheckpointDir
 from ctxnav.learning.measures import summarize
 from ctxnav.learning.plots import Line, curve_image
 from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.reproduce.plan import ReproduceConfig, evaluated_detector, get_row, plan_cells
 from ctxnav.reproduce.report import PALETTE, render_report, row_look
-from ctxnav.reproduce.results import RESULT_FILE, bootstrap_average, find_results, read_episodes, write_result
+from ctxnav.reproduce.results import (
+    OFFERED_FILE,
+    RESULT_FILE,
+    bootstrap_average,
+    find_results,
+    read_episodes,
+    validation_points,
+    write_result,
+)
 from ctxnav.services.processes import scrape
 from ctxnav.services.reproduce import cell_cluster
 from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
@@ -208,6 +217,26 @@ def test_the_curves_tell_every_row_apart_past_the_palette():
     assert 0.3 * solid < dashed < 0.7 * solid  # about half the line is drawn
 
 
+def test_a_cells_validation_curve_ends_on_its_final_weights_score(tmp_path):
+    def figures(success: float) -> dict:
+        return {"results": {VALIDATION: {"done": {"overall": {"success": success, "spl": success / 2}}}}}
+
+    cell = tmp_path / "cells/ours_gt/seed0"
+    (cell / "eval").mkdir(parents=True)
+    periodic = [{"frames": 0, **figures(0.1)}, {"frames": 500, "results": {}}, {"frames": 650, **figures(0.4)}]
+    (cell / "eval/results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in periodic))
+    assert [f for f, _ in validation_points(cell)] == [0, 650]  # an evaluation without validation is no point
+    (cell / OFFERED_FILE).write_text(json.dumps({"version": 9, "validation_spl": 0.3}))  # older cells: SPL only
+    assert [f for f, _ in validation_points(cell)] == [0, 650]
+    final = figures(0.6)["results"][VALIDATION]["done"]["overall"]
+    (cell / OFFERED_FILE).write_text(
+        json.dumps({"version": 9, "frames": 1000, "validation_spl": 0.3, "validation": final})
+    )
+    assert validation_points(cell)[-1] == (1000, final)
+    (cell / OFFERED_FILE).write_text(json.dumps({"frames": 650, "validation": final}))  # the evaluator got there
+    assert [f for f, _ in validation_points(cell)] == [0, 650] and validation_points(cell)[-1][1]["success"] == 0.4
+
+
 @pytest.mark.cluster
 def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_path):
     run = tmp_path / "run"
@@ -250,6 +279,8 @@ def test_a_tiny_plan_runs_is_killed_mid_cell_and_resumes_to_the_same_report(tmp_
     # its final evaluation kept each split and mode as it finished (a kill there loses at most one)
     assert len(list((cell / "final/runs").glob("*.json"))) == 6
     assert json.loads((cell / RESULT_FILE).read_text())["eval_runs_resumed"] == 0
+    offered = json.loads((cell / OFFERED_FILE).read_text())  # the final weights' validation point, for the curves
+    assert offered["frames"] >= BUDGET and 0 <= offered["validation"]["success"] <= 1
     report = subprocess.run(
         [*command[:3], "reproduce", "--report", "--run-dir", str(run), "--report-out", str(tmp_path / "results.md"),
          "--notes", str(tmp_path / "no-notes.md")],  # the repository's notes are docs/results.md's

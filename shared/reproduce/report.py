@@ -9,7 +9,6 @@ alone, a room type not run shows a dash.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np
 
 from ctxnav.learning.plots import Line, curve_image
 from ctxnav.reproduce.paper import KNOWN, PAPER, PAPER_ORDER, ROOMS, UNSEEN, UNSEEN_TARGETS
-from ctxnav.reproduce.results import OUTCOMES, bootstrap_average, find_results, read_episodes
+from ctxnav.reproduce.results import OUTCOMES, bootstrap_average, find_results, read_episodes, validation_points
 
 MODES = {"done": "Table I: with the Done signal", "no_done": "Table II: without the Done signal"}
 SPLIT_TITLES = {
@@ -26,7 +25,6 @@ SPLIT_TITLES = {
     UNSEEN: "Unknown scenes & known objects",
     UNSEEN_TARGETS: "Unknown scenes & unknown objects",
 }
-VALIDATION = "validation_scenes_known_targets"
 PALETTE = (  # BGR, one per row in the curves; rows past its length draw dashed (`row_look`)
     (40, 40, 200), (200, 90, 40), (60, 160, 60), (160, 60, 160), (40, 160, 220), (120, 120, 30),
     (30, 120, 240), (140, 140, 140), (0, 0, 0), (200, 160, 0), (90, 30, 120), (20, 200, 140),
@@ -258,19 +256,15 @@ def row_look(k: int) -> tuple[tuple[int, int, int], bool]:
 
 def curves_image(rows: list[Row]) -> np.ndarray | None:
     """Validation success (top) and SPL (bottom) against frames for every trained row (seed 0),
-    from the evaluator's records in each cell's eval/results.jsonl."""
+    from the evaluator's records in each cell's eval/results.jsonl and its final weights' score."""
     points: list[dict] = []
     lines: list[Line] = []
     for k, row in enumerate(rows):
         for folder, record in zip(row.folders, row.records, strict=True):
             if record.get("seed", 0) != 0 or not (folder / "eval" / "results.jsonl").exists():
                 continue
-            for text in (folder / "eval" / "results.jsonl").read_text().splitlines():
-                evaluation = json.loads(text) if text.strip() else {}
-                overall = evaluation.get("results", {}).get(VALIDATION, {}).get("done", {}).get("overall", {})
-                if "success" in overall:
-                    points.append({"frames": evaluation["frames"], f"{row.label}": overall["success"]}
-                                  | {f"{row.label}/spl": overall["spl"]})  # fmt: skip
+            for frames, overall in validation_points(folder):
+                points.append({"frames": frames, row.label: overall["success"], f"{row.label}/spl": overall["spl"]})
             colour, dashed = row_look(k)
             lines.append(Line(row.label, row.label, colour, dashed=dashed))
     if not points:

@@ -18,11 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ctxnav.evaluation import VALIDATION
 from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.storage import CacheError, read_npz, write_json, write_npz
 from ctxnav.world.task import DONE_FAILURE, LOST_FAILURE, SUCCESS
 
 RESULT_FILE, EPISODES_FILE = "result.json", "episodes.npz"
+OFFERED_FILE = "final-offered.json"  # in a trained cell: its final weights scored on the validation scenes as the
+# evaluator scores them (the training often ends while the evaluator is mid-way), then offered to its best.pt
 RESULT_FORMAT = 1  # bump when the layout of result.json or episodes.npz changes
 OUTCOMES = (SUCCESS, DONE_FAILURE, LOST_FAILURE)
 Played = dict[str, dict[str, list[EpisodeStats]]]  # split -> mode -> episodes
@@ -91,6 +94,22 @@ def read_episodes(folder: str | Path, split: str, mode: str) -> Episodes | None:
     except CacheError:  # missing, corrupt, another format, or no such split and mode
         return None
     return Episodes(*(data[n] for n in names))
+
+
+def validation_points(folder: str | Path) -> list[tuple[int, dict]]:
+    """A trained cell's validation curve: (frames, the overall figures with Done) of each periodic
+    evaluation in eval/results.jsonl, then of its final weights where they were scored past those."""
+    folder, points = Path(folder), []
+    log = folder / "eval" / "results.jsonl"
+    for text in log.read_text().splitlines() if log.exists() else []:
+        evaluation = json.loads(text) if text.strip() else {}
+        overall = evaluation.get("results", {}).get(VALIDATION, {}).get("done", {}).get("overall", {})
+        if "success" in overall:
+            points.append((int(evaluation["frames"]), overall))
+    offered = json.loads((folder / OFFERED_FILE).read_text()) if (folder / OFFERED_FILE).exists() else {}
+    if "validation" in offered and offered["frames"] > max((f for f, _ in points), default=-1):
+        points.append((int(offered["frames"]), offered["validation"]))  # older cells' files hold the SPL only
+    return points
 
 
 def find_results(run_dir: str | Path) -> list[tuple[Path, dict]]:
