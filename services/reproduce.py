@@ -218,8 +218,7 @@ class PlanRunner:
             print(f"{cell.name}: scoring the final weights on the validation scenes", file=sys.stderr)
             overall = suite.evaluate(model, progress_seconds=10.0)[VALIDATION]["done"]["overall"]
             best.offer(overall["spl"], model, cell.experiment, final.version, final.frames)
-            offered = {"version": final.version, "frames": final.frames, "validation_spl": overall["spl"]}
-            write_json(folder / OFFERED_FILE, offered | {"validation": overall})
+            write_json(folder / OFFERED_FILE, {"version": final.version, "frames": final.frames, "validation": overall})
         return read_checkpoint(best.path)
 
     def _evaluate(self, k: int, cell: Cell, folder: Path) -> None:

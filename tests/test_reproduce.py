@@ -229,9 +229,7 @@ def test_a_cells_validation_curve_ends_on_its_final_weights_score(tmp_path):
     (cell / OFFERED_FILE).write_text(json.dumps({"version": 9, "validation_spl": 0.3}))  # older cells: SPL only
     assert [f for f, _ in validation_points(cell)] == [0, 650]
     final = figures(0.6)["results"][VALIDATION]["done"]["overall"]
-    (cell / OFFERED_FILE).write_text(
-        json.dumps({"version": 9, "frames": 1000, "validation_spl": 0.3, "validation": final})
-    )
+    (cell / OFFERED_FILE).write_text(json.dumps({"version": 9, "frames": 1000, "validation": final}))
     assert validation_points(cell)[-1] == (1000, final)
     (cell / OFFERED_FILE).write_text(json.dumps({"frames": 650, "validation": final}))  # the evaluator got there
     assert [f for f, _ in validation_points(cell)] == [0, 650] and validation_points(cell)[-1][1]["success"] == 0.4
