@@ -5,7 +5,7 @@
 #   .venv/bin/ctxnav reproduce --report --run-dir docs/evidence/issue10/grid_5m \
 #       --report-out docs/results-grid-5m.md --notes docs/results-grid-5m-notes.md
 set -euo pipefail
-cd "$(dirname "$0")/../../.."
+cd "$(dirname "$0")/../../../.."
 .venv/bin/ctxnav reproduce --only ours_grid ours_grid_no_context --seeds 1 --main-seeds 1 \
   --rooms kitchen living_room bedroom bathroom --budget-frames 5000000 --episodes 50 --evaluations 4 \
   --run-dir runs/reproduce-grid-5m --zenoh-port 7611 --metrics-port 9400
