@@ -4,11 +4,11 @@
 # Ours (GT), then Ours (GT & w/o context), 5 M frames each (5x the four-room plan's budget, a fifth of the
 # paper's), all four room types, seed 0, 50 fixed episodes per scene and target. About 61 minutes of
 # training a cell at the plan's 1,360 frames/s on 2 cores. Resumable: run it again after an interruption
-# (each cell from its last checkpoint). Run from the repository root; the report:
+# (each cell from its last checkpoint); ROWS="ours_gt" runs one cell. Run from the repository root; the report:
 #   .venv/bin/ctxnav reproduce --report --run-dir docs/evidence/issue10/feat_5m \
 #       --report-out docs/results-feat-5m.md --notes docs/results-feat-5m-notes.md
 set -euo pipefail
 cd "$(dirname "$0")/../../../.."
-.venv/bin/ctxnav reproduce --only ours_gt ours_gt_no_context --seeds 1 --main-seeds 1 \
+.venv/bin/ctxnav reproduce --only ${ROWS:-ours_gt ours_gt_no_context} --seeds 1 --main-seeds 1 \
   --rooms kitchen living_room bedroom bathroom --budget-frames 5000000 --episodes 50 --evaluations 5 \
   --run-dir runs/reproduce-feat-5m --zenoh-port 7621 --metrics-port 9500
