@@ -7,6 +7,7 @@ whole scene's features take about a second.
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 
 import numpy as np
@@ -18,11 +19,13 @@ from ctxnav.models.efficientnet_lite import EfficientNetLite0
 from ctxnav.models.features import (
     FeatureConfig,
     FeatureExtractor,
+    _features_job,
     features_path,
     partial_path,
     precompute_features,
     scene_features,
 )
+from ctxnav.world.precompute import StateCount, run_per_scene
 from ctxnav.world.render import RenderConfig
 from ctxnav.world.scene import Scene, WorldConfig
 
@@ -300,6 +303,31 @@ def test_an_unusable_partial_file_is_reported_and_the_scene_starts_over(
     assert "ignoring partial features" in caplog.text
     assert sum(network_frames) == memo_scene.num_states and np.array_equal(rebuilt, reference)
     assert not partial.exists()
+
+
+def test_the_precompute_progress_line_moves_within_a_scene_and_ends_on_the_total(tmp_path, small_world, small, capsys):
+    world = WorldConfig(render=small_world.render, cache_dir=str(tmp_path))
+    ids = [(ROOM, INDEX), ("bathroom", 2)]
+    scenes = [Scene(room, index, world) for room, index in ids]
+    jobs = [(scene.num_states, (*ids[k], world, small.config)) for k, scene in enumerate(scenes)]
+    assert run_per_scene(_features_job, jobs, "features", workers=2, interval=0.05) == 2
+    counts = [int(n) for n in re.findall(r"features: (\d+)/", capsys.readouterr().err)]
+    sizes = [s.num_states for s in scenes]
+    assert counts[-1] == sum(sizes) and counts == sorted(counts)
+    # the workers report each batch: the line moved between scene ends, not only at them
+    assert set(counts) - {0, *sizes, sum(sizes)}, counts
+
+
+def test_a_state_count_reports_at_most_its_scene_and_tops_up_at_the_end():
+    added: list[int] = []
+    count = StateCount(added.append, 100)
+    count.update(30)
+    count.update(90)  # more than is left: only the rest
+    count.finish()
+    assert added == [30, 70]
+    resumed = StateCount(added.append, 50)
+    resumed.finish()  # work that reported nothing (a cached scene) still counts whole
+    assert added[-1] == 50
 
 
 def test_precompute_features_fills_the_cache_in_parallel_with_the_same_features(

@@ -29,6 +29,7 @@ from ctxnav.storage import CacheError, key_hash, read_npz, write_npz
 
 if TYPE_CHECKING:
     from ctxnav.progress import Progress
+    from ctxnav.world.precompute import StateCount
     from ctxnav.world.scene import Scene, WorldConfig
 
 log = logging.getLogger(__name__)
@@ -195,7 +196,7 @@ def _load_partial(partial: Path, meta: dict, shape: tuple[int, int]) -> np.ndarr
 def _compute(
     scene: Scene,
     extractor: FeatureExtractor,
-    progress: Progress | None,
+    progress: Progress | StateCount | None,
     partial: tuple[Path, dict] | None = None,
 ) -> np.ndarray:
     """Every state's features; with `partial` = (path, key) it starts from the states saved there and
@@ -222,7 +223,10 @@ def _compute(
 
 
 def scene_features(
-    scene: Scene, extractor: FeatureExtractor, cache_dir: str | Path | None, progress: Progress | None = None
+    scene: Scene,
+    extractor: FeatureExtractor,
+    cache_dir: str | Path | None,
+    progress: Progress | StateCount | None = None,
 ) -> np.ndarray:
     """(scene.num_states, dim) float16 features of every state's RGB frame, computed once per scene.
 
@@ -254,8 +258,9 @@ def scene_features(
 _worker_extractor: FeatureExtractor | None = None
 
 
-def _features_job(job: tuple[str, int, WorldConfig, FeatureConfig]) -> None:
-    """One scene's features into the cache (a worker: one torch thread, its extractor kept)."""
+def _features_job(job: tuple[str, int, WorldConfig, FeatureConfig], progress: StateCount) -> None:
+    """One scene's features into the cache (a worker: one torch thread, its extractor kept), its states
+    reported to `progress` as they are done."""
     from ctxnav.world.scene import Scene
 
     global _worker_extractor
@@ -263,7 +268,7 @@ def _features_job(job: tuple[str, int, WorldConfig, FeatureConfig]) -> None:
     torch.set_num_threads(1)  # one process per core: a second thread each only contends
     if _worker_extractor is None or _worker_extractor.config != config:
         _worker_extractor = FeatureExtractor(config)
-    scene_features(Scene(room, index, world), _worker_extractor, world.cache_dir)
+    scene_features(Scene(room, index, world), _worker_extractor, world.cache_dir, progress)
 
 
 def precompute_features(

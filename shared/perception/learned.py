@@ -21,7 +21,7 @@ from ctxnav.perception.training import read_checkpoint
 from ctxnav.progress import Progress
 from ctxnav.storage import CacheError, key_hash, read_npz, write_npz
 from ctxnav.world.boxes import BOX_COLUMNS, CLASS_ID, INSTANCE, PIXELS, X1, X2, Y1, Y2
-from ctxnav.world.precompute import run_per_scene
+from ctxnav.world.precompute import StateCount, run_per_scene
 from ctxnav.world.scene import Scene, WorldConfig
 
 log = logging.getLogger(__name__)
@@ -111,7 +111,9 @@ class LearnedDetector:
             return None
         return self.cache_dir / f"{scene.name}-detections-{key_hash(self._meta(scene))[:16]}.npz"
 
-    def _scene_detections(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    def _scene_detections(
+        self, scene: Scene, progress: Progress | StateCount | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         if scene.name in self._scenes:
             return self._scenes[scene.name]
         meta = self._meta(scene)
@@ -125,7 +127,8 @@ class LearnedDetector:
                 log.warning("ignoring detection cache: %s; it will be rebuilt", e)
                 path.unlink(missing_ok=True)
         per_state: list[np.ndarray] = []
-        progress = Progress(scene.num_states, f"detections {scene.name}", unit="states") if self.show_progress else None
+        if progress is None and self.show_progress:
+            progress = Progress(scene.num_states, f"detections {scene.name}", unit="states")
         for a in range(0, scene.num_states, BATCH):
             states = range(a, min(a + BATCH, scene.num_states))
             per_state.extend(self.frames(np.stack([scene.rgb(s) for s in states])))
@@ -138,9 +141,10 @@ class LearnedDetector:
         self._scenes[scene.name] = boxes, offsets
         return boxes, offsets
 
-    def add_scene(self, scene: Scene) -> None:
-        """Label every state of `scene` now (or load them): a pool adding a scene, not an episode, waits."""
-        self._scene_detections(scene)
+    def add_scene(self, scene: Scene, progress: Progress | StateCount | None = None) -> None:
+        """Label every state of `scene` now (or load them): a pool adding a scene, not an episode, waits.
+        `progress` is told of each batch labelled (default: a line of its own, if `show_progress`)."""
+        self._scene_detections(scene, progress)
 
     def drop_scene(self, scene: Scene) -> None:
         """Forget a scene's detections (a rotating pool evicted it); the disk cache keeps them."""
@@ -150,14 +154,15 @@ class LearnedDetector:
 _worker_detector: LearnedDetector | None = None
 
 
-def _detections_job(job: tuple[str, int, WorldConfig, str, float]) -> None:
-    """One scene's detections into the cache (a worker: one torch thread, its detector kept)."""
+def _detections_job(job: tuple[str, int, WorldConfig, str, float], progress: StateCount) -> None:
+    """One scene's detections into the cache (a worker: one torch thread, its detector kept), its states
+    reported to `progress` as they are done."""
     global _worker_detector
     room, index, world, path, threshold = job
     torch.set_num_threads(1)  # one process per core: a second thread each only contends
     if _worker_detector is None or (str(_worker_detector.path), _worker_detector.threshold) != (path, threshold):
         _worker_detector = LearnedDetector(path, threshold, world.cache_dir, show_progress=False)
-    _worker_detector.add_scene(Scene(room, index, world))
+    _worker_detector.add_scene(Scene(room, index, world), progress)
 
 
 def precompute_detections(

@@ -100,32 +100,78 @@ def precompute(
 
 
 def run_per_scene(
-    work: Callable[[Any], object], jobs: list[tuple[int, Any]], label: str, workers: int, show_progress: bool = True
+    work: Callable[[Any, Any], object],
+    jobs: list[tuple[int, Any]],
+    label: str,
+    workers: int,
+    show_progress: bool = True,
+    interval: float = 10.0,
 ) -> int:
-    """`work(job)` for each (states, job) of `jobs`, one scene per worker process (spawned), the largest
-    first so that the last worker finishes soonest, with a progress line in states. For per-scene work
-    derived from renders (CNN features, detections) that the actors and the evaluator would otherwise
-    each do at their start. `work` is a module-level function; returns how many jobs ran."""
+    """`work(job, progress)` for each (states, job) of `jobs`, one scene per worker process (spawned), the
+    largest first so that the last worker finishes soonest. For per-scene work derived from renders (CNN
+    features, detections) that the actors and the evaluator would otherwise each do at their start.
+    `work` is a module-level function that reports its states as it goes (`progress.update(n)`), so the
+    progress line, in states, moves every `interval` seconds (a line each in a log), not only when a
+    scene ends (a living room's features take minutes, a scene at 0.1 m half an hour). Returns how many
+    jobs ran."""
     progress = None
     if show_progress and jobs:
-        progress = Progress(sum(n for n, _ in jobs), label, unit="states")
-        print(f"{label}: {len(jobs)} scenes, {progress.total} states, on {workers} processes; the line"
-              " below moves as each scene finishes", file=progress.stream, flush=True)  # fmt: skip
+        progress = Progress(sum(n for n, _ in jobs), label, unit="states", interval=interval)
+        print(f"{label}: {len(jobs)} scenes, {progress.total} states, on {workers} processes",
+              file=progress.stream, flush=True)  # fmt: skip
     ordered = sorted(jobs, key=lambda t: -t[0])
-    states = [n for n, _ in ordered]
     if workers <= 1 or len(ordered) <= 1:
         for n, job in ordered:
-            work(job)
-            if progress is not None:
-                progress.update(n)
-    else:
-        with mp.get_context("spawn").Pool(min(workers, len(ordered))) as pool:
-            for k, _ in pool.imap_unordered(_indexed, [(work, k, job) for k, (_, job) in enumerate(ordered)]):
-                if progress is not None:
-                    progress.update(states[k])
+            count = StateCount(progress.update if progress is not None else lambda _: None, n)
+            work(job, count)
+            count.finish()
+        return len(ordered)
+    context = mp.get_context("spawn")
+    shared = context.Value("q", 0)
+    with context.Pool(min(workers, len(ordered)), initializer=_share_count, initargs=(shared,)) as pool:
+        result = pool.map_async(_counted_job, [(work, job, n) for n, job in ordered], chunksize=1)
+        while not result.ready():
+            result.wait(min(interval, 1.0))
+            if progress is not None and shared.value > progress.done:
+                progress.update(shared.value - progress.done)
+        result.get()  # a worker's exception, raised here
     return len(ordered)
 
 
-def _indexed(item: tuple[Callable[[Any], object], int, Any]) -> tuple[int, object]:
-    work, k, job = item
-    return k, work(job)
+class StateCount:
+    """The progress a work function is given: passes the states it reports to `add`, at most the scene's
+    `states`, and `finish` adds what it did not report (a scene resumed from a partial file counts whole)."""
+
+    def __init__(self, add: Callable[[int], object], states: int) -> None:
+        self.add = add
+        self.states = states
+        self.reported = 0
+
+    def update(self, n: int = 1) -> None:
+        n = min(n, self.states - self.reported)
+        if n > 0:
+            self.reported += n
+            self.add(n)
+
+    def finish(self) -> None:
+        self.update(self.states - self.reported)
+
+
+_worker_count: Any = None  # a worker's view of the parent's shared count of states done
+
+
+def _share_count(count: Any) -> None:
+    global _worker_count
+    _worker_count = count
+
+
+def _add_to_shared_count(n: int) -> None:
+    with _worker_count.get_lock():
+        _worker_count.value += n
+
+
+def _counted_job(item: tuple[Callable[[Any, Any], object], Any, int]) -> None:
+    work, job, states = item
+    count = StateCount(_add_to_shared_count, states)
+    work(job, count)
+    count.finish()
