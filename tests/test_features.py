@@ -151,10 +151,11 @@ def test_features_are_deterministic_and_tell_frames_apart(extractor):
     assert np.abs(f[0] - f[2]).max() > 0.5 and np.corrcoef(f[0], f[2])[0, 1] < 0.9
 
 
-def test_batches_give_the_features_of_one_call(extractor, network_frames):
+def test_batches_give_the_features_of_one_call(network_frames):
     frames = np.random.default_rng(1).integers(0, 256, (5, 60, 80, 3), dtype=np.uint8)
     batched = FeatureExtractor(FeatureConfig(batch_size=2, threads=1))
-    np.testing.assert_allclose(batched(frames), extractor(frames), atol=1e-5)
+    one_call = FeatureExtractor(FeatureConfig(batch_size=5, threads=1))
+    np.testing.assert_allclose(batched(frames), one_call(frames), atol=1e-5)
     assert network_frames == [2, 2, 1, 5]
 
 
