@@ -76,8 +76,8 @@ class FeatureConfig:
     # Frames are resized (whole, not cropped: 400x300 squashes to 224x224) to input_size squared:
     # the resolution the network was trained at, and what the paper's ResNet-50 pipeline used.
     input_size: int = 224  # pixels, >= 32 (the network downsamples by 32)
-    # frames per forward pass: 4 took half the time a frame of 32 on an AVX2 core (18.5 against 38.2 ms,
-    # the activations stay in cache; docs/features.md); it also bounds memory (about 11 MB a frame at 224)
+    # frames per forward pass: 4 took under half the time a frame of 32 on an AVX2 core (18.3-18.9 against
+    # 44.0-44.6 ms, the activations stay in cache; docs/features.md); it also bounds memory (about 11 MB a frame at 224)
     batch_size: int = 4
     threads: int = 0  # torch intra-op threads while extracting; 0 keeps torch's setting (one per core)
 
