@@ -1,10 +1,17 @@
 #!/usr/bin/env bash
-# a stride-4 detector (head 32) from scratch, 20,000 steps (the config's default), for the small classes
-# (issue 11's F1); resumable: run it again after a kill. The tenth session's warm start from the 20k
-# stride-8 trunk (--init-from runs/detector-20k/detector.pt --steps 10000) was lost with that file.
-cd /work/det
+# A stride-4 detector (head 32) from scratch, 20,000 steps (the config's default), for the small classes
+# (issue 11's F1); resumable: run it again after a kill (the rendered frames stay in the scene cache, the
+# checkpoint in runs/detector-s4). One thread, so a reproduction can share the machine; beside one, start
+# it in a session of its own and nice that session (a plain `nice` does not rank it, docs/benchmarks.md):
+#   setsid nohup docs/evidence/issue11/stride4/train_detector.sh > runs/detector-s4.log 2>&1 < /dev/null &
+#   echo 19 > /proc/$!/autogroup
+# Run from the repository root; the metrics land beside the weights, in runs/detector-s4.
+set -euo pipefail
+cd "$(dirname "$0")/../../../.."
 export OMP_NUM_THREADS=1
-nice -n 19 .venv/bin/ctxnav detector train --run-dir /work/main/runs/detector-s4 --output-stride 4 --head-width 32 \
-  --steps 20000 --workers 1 || exit $?
-nice -n 19 .venv/bin/ctxnav detector eval --weights /work/main/runs/detector-s4/detector.pt --split test --frames-per-scene 64 --json /work/main/runs/detector-s4/metrics-test.json
-nice -n 19 .venv/bin/ctxnav detector eval --weights /work/main/runs/detector-s4/detector.pt --split train --frames-per-scene 64 --json /work/main/runs/detector-s4/metrics-train.json
+RUN=runs/detector-s4
+.venv/bin/ctxnav detector train --run-dir "$RUN" --output-stride 4 --head-width 32 --steps 20000 --workers 1
+for split in test train; do
+    .venv/bin/ctxnav detector eval --weights "$RUN/detector.pt" --split "$split" --frames-per-scene 64 \
+        --json "$RUN/metrics-$split.json"
+done
