@@ -61,6 +61,23 @@ def _shade(rgb: Rgb, factor: float) -> Rgb:
     return tuple(min(1.0, max(0.0, c * factor)) for c in rgb)  # type: ignore[return-value]
 
 
+def _legs(w: float, d: float, leg: float, top: float, rgb: Rgb) -> list[Part]:
+    """Four square legs of side `leg`, inset by one side from the footprint's corners, floor to `top`."""
+    return [
+        _box(
+            sx * (w / 2 - leg) - leg / 2,
+            sy * (d / 2 - leg) - leg / 2,
+            0,
+            sx * (w / 2 - leg) + leg / 2,
+            sy * (d / 2 - leg) + leg / 2,
+            top,
+            _shade(rgb, 0.7),
+        )
+        for sx in (-1, 1)
+        for sy in (-1, 1)
+    ]
+
+
 def solid_box(w: float, d: float, h: float, rgb: Rgb) -> list[Part]:
     return [_box(-w / 2, -d / 2, 0, w / 2, d / 2, h, rgb)]
 
@@ -77,20 +94,7 @@ def sphere(w: float, d: float, h: float, rgb: Rgb) -> list[Part]:
 def table(w: float, d: float, h: float, rgb: Rgb) -> list[Part]:
     top = min(0.05, h * 0.1)
     leg = min(0.06, w * 0.1, d * 0.1)
-    legs = [
-        _box(
-            sx * (w / 2 - leg) - leg / 2,
-            sy * (d / 2 - leg) - leg / 2,
-            0,
-            sx * (w / 2 - leg) + leg / 2,
-            sy * (d / 2 - leg) + leg / 2,
-            h - top,
-            _shade(rgb, 0.7),
-        )
-        for sx in (-1, 1)
-        for sy in (-1, 1)
-    ]
-    return [_box(-w / 2, -d / 2, h - top, w / 2, d / 2, h, rgb), *legs]
+    return [_box(-w / 2, -d / 2, h - top, w / 2, d / 2, h, rgb), *_legs(w, d, leg, h - top, rgb)]
 
 
 def counter(w: float, d: float, h: float, rgb: Rgb) -> list[Part]:
@@ -137,23 +141,10 @@ def fridge(w: float, d: float, h: float, rgb: Rgb) -> list[Part]:
 def chair(w: float, d: float, h: float, rgb: Rgb) -> list[Part]:
     seat = h * 0.5
     leg = 0.04
-    legs = [
-        _box(
-            sx * (w / 2 - leg) - leg / 2,
-            sy * (d / 2 - leg) - leg / 2,
-            0,
-            sx * (w / 2 - leg) + leg / 2,
-            sy * (d / 2 - leg) + leg / 2,
-            seat - 0.04,
-            _shade(rgb, 0.7),
-        )
-        for sx in (-1, 1)
-        for sy in (-1, 1)
-    ]
     return [
         _box(-w / 2, -d / 2, seat - 0.04, w / 2, d / 2, seat, rgb),
         _box(-w / 2, -d / 2, seat, w / 2, -d / 2 + 0.05, h, rgb),
-        *legs,
+        *_legs(w, d, leg, seat - 0.04, rgb),
     ]
 
 
