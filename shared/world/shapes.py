@@ -62,7 +62,7 @@ def _shade(rgb: Rgb, factor: float) -> Rgb:
 
 
 def _legs(w: float, d: float, leg: float, top: float, rgb: Rgb) -> list[Part]:
-    """Four square legs of side `leg`, inset by one side from the footprint's corners, floor to `top`."""
+    """Four square legs of side `leg`, each centred one side in from a corner of the footprint, floor to `top`."""
     return [
         _box(
             sx * (w / 2 - leg) - leg / 2,
