@@ -406,7 +406,7 @@ def cmd_detector(args: argparse.Namespace) -> int:
         config = merge(DetectorTrainConfig(), path_overrides(args, DETECTOR_TRAIN_FLAGS))
         data = DetectorDataConfig(rooms=rooms, frames_per_scene=args.frames_per_scene)
         seconds = args.minutes * 60 if args.minutes else None
-        return detector.train(config, data, world, args.run_dir, args.workers, seconds)
+        return detector.train(config, data, world, args.run_dir, args.workers, seconds, args.threads)
     if not args.weights:
         raise ValueError(f"detector {args.action} needs --weights (a detector.pt that `ctxnav detector train` wrote)")
     if args.action == "eval":
@@ -591,6 +591,9 @@ def _detector_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--run-dir", default="runs/detector", help="checkpoint and metrics folder (default: runs/detector)")
     g.add_argument("--minutes", type=float, help="stop after this long (the same command resumes)")
     g.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes rendering the frames")
+    g.add_argument("--threads", type=int, default=1, help="torch threads of the training steps (default: 1, leaving"
+                   " the other cores to a reproduction; on a machine of its own 2 took 0.6x the time of 1 a step on"
+                   " 2 cores, docs/detector.md)")  # fmt: skip
     add_path_flags(g, DetectorTrainConfig, DETECTOR_TRAIN_FLAGS)
     g = p.add_argument_group("eval and show")
     g.add_argument("--split", choices=["train", "test", "validation"], default="test", help="default: test (unseen)")

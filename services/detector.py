@@ -17,6 +17,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
 from ctxnav.perception.dataset import DetectorDataConfig, SceneFrames, load_frames, split_scene_ids
 from ctxnav.perception.learned import BATCH, LearnedDetector
@@ -58,14 +59,20 @@ def train(
     run_dir: str | Path,
     workers: int,
     max_seconds: float | None,
+    threads: int = 1,
 ) -> int:
-    """Train (or resume) to the configured steps; 0 when done, 130 when stopped by `max_seconds`."""
+    """Train (or resume) to the configured steps on `threads` torch threads; 0 when done, 130 when
+    stopped by `max_seconds`."""
+    if threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {threads}")
     setup_compute()
+    torch.set_num_threads(threads)  # the detector's convolutions, unlike the policies, gain from a second core
     detector = replace(config.detector, frame_width=world.render.width, frame_height=world.render.height)
     config = replace(config, detector=detector)
     frames = load_frames(data.scene_ids(), world, data.frames_per_scene, data.seed, workers)
     print(f"detector data: {sum(len(f) for f in frames)} frames of {len(frames)} train scenes, "
-          f"{sum(len(f.boxes) for f in frames)} boxes", file=sys.stderr)  # fmt: skip
+          f"{sum(len(f.boxes) for f in frames)} boxes; {torch.get_num_threads()} torch threads",
+          file=sys.stderr)  # fmt: skip
     trainer = DetectorTrainer(config, frames, run_dir)
     trainer.train(max_seconds)
     if trainer.step < config.steps:

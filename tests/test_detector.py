@@ -299,8 +299,10 @@ def test_the_detector_commands_train_resume_score_and_draw(tmp_path):
     stopped = ctxnav("train", *run, "--steps", "400", "--minutes", "0.0001")
     assert stopped.returncode == 130 and "run the same command to resume" in stopped.stderr
     assert "detector frames: 20/20 scenes" in stopped.stderr  # the train pool, 0-19: no held-out scene
-    done = ctxnav("train", *run, "--steps", "4")
+    assert "; 1 torch threads" in stopped.stderr
+    done = ctxnav("train", *run, "--steps", "4", "--threads", "2")
     assert done.returncode == 0, done.stderr
+    assert "; 2 torch threads" in done.stderr  # the flag reaches torch (after `setup_compute`'s one)
     assert "mAP@0.5" in done.stdout and "F1-best threshold" in done.stdout
     weights = tmp_path / "run" / CHECKPOINT_FILE
     state = torch.load(weights, weights_only=True)

@@ -2,11 +2,13 @@
 frame on one core), what labelling a whole scene costs, and a training step in each precision.
 
 The network's weights do not change its speed, so an untrained one is timed; the frames are real
-renders of kitchen 0 (the busiest room type). Everything runs on one torch thread, as the services do.
+renders of kitchen 0 (the busiest room type). Everything runs on one torch thread, as the services do,
+but for a training step timed on two as well (a detector run with the machine to itself takes both).
 """
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 from dataclasses import replace
@@ -69,8 +71,8 @@ def bench_inference(frames: np.ndarray, config: DetectorConfig, repeats: int) ->
 
 
 def bench_training(frames, config: DetectorConfig, repeats: int) -> dict:
-    """ms a frame of one training step (batch 16, forward, loss, backward, AdamW), each precision, and
-    of preparing a frame (PNG decode, augmentation, targets)."""
+    """ms a frame of one training step (batch 16, forward, loss, backward, AdamW), each precision on one
+    thread and the faster on two, and of preparing a frame (PNG decode, augmentation, targets)."""
     net = CenterNet(config).to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(net.parameters(), 1e-3)
     rng = np.random.default_rng(0)
@@ -95,9 +97,15 @@ def bench_training(frames, config: DetectorConfig, repeats: int) -> dict:
         loss.backward()
         optimizer.step()
 
+    bf16 = cpu_has_bfloat16()
     row = {"prepare_ms": _median_ms(prepare, repeats) / len(picks)}
     row["float32_ms"] = _median_ms(lambda: step(False), repeats) / len(picks)
-    row["bfloat16_ms"] = _median_ms(lambda: step(True), repeats) / len(picks) if cpu_has_bfloat16() else None
+    row["bfloat16_ms"] = _median_ms(lambda: step(True), repeats) / len(picks) if bf16 else None
+    row["two_threads_ms"] = None  # the faster precision's step on two threads (`detector train --threads 2`)
+    if (os.cpu_count() or 1) >= 2:
+        torch.set_num_threads(2)
+        row["two_threads_ms"] = _median_ms(lambda: step(bf16), repeats) / len(picks)
+        torch.set_num_threads(1)
     return row
 
 
@@ -148,9 +156,10 @@ def table(result: dict) -> str:
     lines.append("")
     for name, t in result["training"].items():
         bf16 = f"{t['bfloat16_ms']:.1f}" if t["bfloat16_ms"] is not None else "n/a (no bfloat16 hardware)"
+        two = f"{t['two_threads_ms']:.1f}" if t["two_threads_ms"] is not None else "n/a (one core)"
         lines.append(
             f"training ({name}, batch 16), ms a frame: prepare {t['prepare_ms']:.1f}, step float32"
-            f" {t['float32_ms']:.1f}, bfloat16 {bf16}"
+            f" {t['float32_ms']:.1f}, bfloat16 {bf16}; the faster on two threads {two}"
         )
     s = result["scene"]
     lines.append(
