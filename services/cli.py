@@ -592,8 +592,8 @@ def _detector_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--minutes", type=float, help="stop after this long (the same command resumes)")
     g.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes rendering the frames")
     g.add_argument("--threads", type=int, default=1, help="torch threads of the training steps (default: 1, leaving"
-                   " the other cores to a reproduction; on a machine of its own 2 took 0.6x the time of 1 a step on"
-                   " 2 cores, docs/detector.md)")  # fmt: skip
+                   " the other cores to a reproduction; with a 2-core machine to itself 2 took 0.56-0.68x the time of 1"
+                   " a step, docs/benchmarks.md)")  # fmt: skip
     add_path_flags(g, DetectorTrainConfig, DETECTOR_TRAIN_FLAGS)
     g = p.add_argument_group("eval and show")
     g.add_argument("--split", choices=["train", "test", "validation"], default="test", help="default: test (unseen)")
