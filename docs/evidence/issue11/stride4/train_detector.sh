@@ -6,7 +6,7 @@
 # own and nice that session (a plain `nice` does not rank it, docs/benchmarks.md):
 #   setsid nohup docs/evidence/issue11/stride4/train_detector.sh > runs/detector-s4.log 2>&1 < /dev/null &
 #   echo 19 > /proc/$!/autogroup
-# With the machine to itself, THREADS=2 (0.6x the time a step; the run went so from step 209, 2026-12-22).
+# With the machine to itself, THREADS=2 (0.56x the time a step; the run went so from step 221, 2026-12-22).
 # The metrics land beside the weights, in runs/detector-s4.
 set -euo pipefail
 cd "$(dirname "$0")/../../../.."
