@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from ctxnav.models.features import torch_threads
 from ctxnav.perception.centernet import CenterNet, DetectorConfig, decode, detection_loss, make_targets, preprocess
 from ctxnav.perception.dataset import render_frames
 from ctxnav.perception.learned import BATCH
@@ -103,9 +104,8 @@ def bench_training(frames, config: DetectorConfig, repeats: int) -> dict:
     row["bfloat16_ms"] = _median_ms(lambda: step(True), repeats) / len(picks) if bf16 else None
     row["two_threads_ms"] = None  # the faster precision's step on two threads (`detector train --threads 2`)
     if (os.cpu_count() or 1) >= 2:
-        torch.set_num_threads(2)
-        row["two_threads_ms"] = _median_ms(lambda: step(bf16), repeats) / len(picks)
-        torch.set_num_threads(1)
+        with torch_threads(2):
+            row["two_threads_ms"] = _median_ms(lambda: step(bf16), repeats) / len(picks)
     return row
 
 

@@ -91,7 +91,7 @@ class FeatureConfig:
 
 
 @contextlib.contextmanager
-def _torch_threads(threads: int) -> Iterator[None]:
+def torch_threads(threads: int) -> Iterator[None]:
     """Use `threads` intra-op threads inside the block (0: unchanged), restoring torch's setting after."""
     before = torch.get_num_threads()
     if threads:
@@ -149,7 +149,7 @@ class FeatureExtractor:
             raise ValueError(f"frames must be (N, H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
         out = np.empty((len(rgb), self.dim), np.float32)
         step = self.config.batch_size
-        with _torch_threads(self.config.threads), torch.inference_mode():
+        with torch_threads(self.config.threads), torch.inference_mode():
             for a in range(0, len(rgb), step):
                 out[a : a + step] = self.network.features(self.preprocess(rgb[a : a + step])).numpy()
         return out
