@@ -44,3 +44,21 @@ def test_outputs_and_gradients_equal_torch_lstm_stepped_with_resets():
     assert len(ours) == len(reference) == 3 + 3 + 4 * 3
     for a, r in zip(ours, reference):
         assert torch.allclose(a, r, atol=1e-5), (a - r).abs().max()
+
+
+def test_flop_count_holds_every_product_of_the_layers_forward_and_backward():
+    """`ctxnav bench learning` bounds an update's speed by its FLOPs: the in-place recurrent products
+    must be counted too. Per layer and sample step (input width = hidden h): 16 h^2 forward (input and
+    recurrent products), 32 h^2 backward (the input and state gradients, both weight gradients)."""
+    from ctxnav.benchmarks.learning import count_flops
+
+    t, b, h, layers = 3, 2, 16, 2
+    lstm = torch.nn.LSTM(h, h, num_layers=layers)
+    x = torch.randn(t, b, h, requires_grad=True)
+    state = (torch.zeros(layers, b, h), torch.zeros(layers, b, h))
+
+    def forward_backward():
+        y, _ = lstm_with_resets(lstm, x, state, None)
+        y.sum().backward()
+
+    assert count_flops(forward_backward) == layers * t * b * 48 * h * h

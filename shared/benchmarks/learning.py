@@ -1,14 +1,18 @@
 """`ctxnav bench learning`: context-grid build cost, policy inference, learner update speed and what
-a learner checkpoint costs (the learner service's checkpoint period is chosen from it)."""
+a learner checkpoint costs (the learner service's checkpoint period is chosen from it), and each
+update's FLOPs against this CPU's matrix-product rate: the most samples/s one core could learn from."""
 
 from __future__ import annotations
 
+import functools
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from ctxnav.context.grid import GridConfig, build_grid, target_similarity
 from ctxnav.context.relations import class_graph
@@ -48,8 +52,49 @@ def bench_grid(world: WorldConfig, repeats: int = 2000) -> dict:
     }
 
 
-def bench_models(batch: int = 16, repeats: int = 200) -> list[dict]:
-    """Per model: parameters, inference of one batch (acting), and one learner update (T=5 x batch)."""
+def matmul_gflops(m: int = 2048, k: int = 2048, n: int = 2048, repeats: int = 20, warmup_s: float = 1.0) -> float:
+    """One thread's float32 rate (GFLOP/s) on an (m, k) x (k, n) matrix product, the best of `repeats`
+    after `warmup_s` of products (on the project's VM the rate climbs from about 55 to 85 GFLOP/s over
+    the first second). On a large square product it is about the most this CPU computes a second, so
+    an update's FLOPs over it bound the update's samples/s from above."""
+    torch.set_num_threads(1)
+    a, b, out = torch.randn(m, k), torch.randn(k, n), torch.empty(m, n)
+    start = time.perf_counter()
+    while time.perf_counter() - start < warmup_s:
+        torch.mm(a, b, out=out)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        torch.mm(a, b, out=out)
+        best = min(best, time.perf_counter() - t0)
+    return 2 * m * k * n / best / 1e9
+
+
+# The products of an `ours_lstm` update of 2 rollouts (T = 5 steps of 32 slots; hidden 512, 4 gates):
+# how near the ceiling such thin products come.
+LSTM_PRODUCTS = {
+    "recurrent step (32 x 512) x (512 x 2048)": (32, 512, 2048),
+    "input projection (160 x 512) x (512 x 2048)": (160, 512, 2048),
+    "weight gradient (2048 x 160) x (160 x 512)": (2048, 160, 512),
+}
+
+
+def _addmm_in_place_flops(self_shape, a_shape, b_shape, *args, out_shape=None, **kwargs) -> int:
+    return 2 * a_shape[0] * a_shape[1] * b_shape[1]
+
+
+def count_flops(work: Callable[[], object]) -> int:
+    """Matrix-product and convolution FLOPs of `work()` (forward and backward passes alike), counted by
+    torch's FlopCounterMode. Its table has no in-place `addmm_`, which `ctxnav.models.lstm` uses for
+    each step's recurrent product: counted here as `addmm` is."""
+    with FlopCounterMode(display=False, custom_mapping={torch.ops.aten.addmm_: _addmm_in_place_flops}) as counter:
+        work()
+    return counter.get_total_flops()
+
+
+def bench_models(gflops: float, batch: int = 16, repeats: int = 200) -> list[dict]:
+    """Per model: parameters, inference of one batch (acting), one learner update (T=5 x batch) and its
+    FLOPs, and the samples/s the update could reach if it ran at `gflops` (`matmul_gflops`)."""
     torch.set_num_threads(1)
     # the GCN's real class graph (how far a frame's classes reach through it sets the model's cost), random words
     graph = GraphInputs(class_graph().adjacency, example_graph(ModelConfig().embedding_dim).words)
@@ -86,6 +131,7 @@ def bench_models(batch: int = 16, repeats: int = 200) -> list[dict]:
         for _ in range(n):
             learner.update(rollout)
         update = (time.perf_counter() - t0) / n
+        flops_per_sample = count_flops(functools.partial(learner.update, rollout)) / (t_len * batch)
         checkpoint_ms, checkpoint_mb = bench_checkpoint(learner)
         rows.append(
             {
@@ -95,6 +141,8 @@ def bench_models(batch: int = 16, repeats: int = 200) -> list[dict]:
                 "infer_ms": infer * 1e3,
                 "update_ms": update * 1e3,
                 "update_samples_per_s": t_len * batch / update,
+                "update_mflop_per_sample": flops_per_sample / 1e6,
+                "ceiling_samples_per_s": gflops * 1e9 / flops_per_sample,
                 "checkpoint_ms": checkpoint_ms,
                 "checkpoint_mb": checkpoint_mb,
             }
@@ -120,9 +168,12 @@ def run(quick: bool = False) -> dict:
     world = WorldConfig(
         render=RenderConfig(width=200, height=150) if quick else RenderConfig(), cache_dir=str(default_cache_dir())
     )
+    gflops = matmul_gflops(repeats=5 if quick else 20, warmup_s=0.3 if quick else 1.0)
     return {
         "grid": bench_grid(world, repeats=200 if quick else 2000),
-        "models": bench_models(repeats=20 if quick else 200),
+        "matmul_gflops": gflops,
+        "lstm_products_gflops": {name: matmul_gflops(*shape, repeats=50) for name, shape in LSTM_PRODUCTS.items()},
+        "models": bench_models(gflops, repeats=20 if quick else 200),
     }
 
 
@@ -131,13 +182,17 @@ def table(result: dict) -> str:
     lines = [
         f"context grid from {g['scene']} views (median {g['boxes_median']:.0f} boxes, max {g['boxes_max']};"
         f" all states average {g['boxes_mean_all_states']:.1f}): {g['grid_us']:.1f} us per grid (median)",
+        f"one thread's float32 matrix product (2048 x 2048): {result['matmul_gflops']:.1f} GFLOP/s; an update's"
+        " MFLOP per sample at that rate give its ceiling in samples/s; ours_lstm's own products:",
+        *(f"  {name}: {rate:.1f} GFLOP/s" for name, rate in result["lstm_products_gflops"].items()),
         "",
-        f"{'model':<16} {'params':>9} {'infer ms (b=16)':>16} {'update ms (5x16)':>17} {'samples/s':>10}"
-        f" {'checkpoint ms':>14} {'MB':>6}",
+        f"{'model':<20} {'params':>9} {'infer ms (b=16)':>16} {'update ms (5x16)':>17} {'samples/s':>10}"
+        f" {'MFLOP/sample':>13} {'ceiling':>8} {'checkpoint ms':>14} {'MB':>6}",
     ]
     for r in result["models"]:
         lines.append(
-            f"{r['model']:<16} {r['parameters']:>9} {r['infer_ms']:>16.2f} {r['update_ms']:>17.2f}"
-            f" {r['update_samples_per_s']:>10.0f} {r['checkpoint_ms']:>14.1f} {r['checkpoint_mb']:>6.1f}"
+            f"{r['model']:<20} {r['parameters']:>9} {r['infer_ms']:>16.2f} {r['update_ms']:>17.2f}"
+            f" {r['update_samples_per_s']:>10.0f} {r['update_mflop_per_sample']:>13.1f}"
+            f" {r['ceiling_samples_per_s']:>8.0f} {r['checkpoint_ms']:>14.1f} {r['checkpoint_mb']:>6.1f}"
         )
     return "\n".join(lines)
