@@ -92,6 +92,23 @@ def count_flops(work: Callable[[], object]) -> int:
     return counter.get_total_flops()
 
 
+def example_rollout(model: torch.nn.Module, t_len: int, batch: int, starts: np.ndarray | None = None) -> Rollout:
+    """A rollout of random inputs of `model`'s shapes (t_len steps of `batch` slots) to time updates on;
+    `starts` (t_len + 1, batch) marks episode starts (default none)."""
+    obs = {k: v.numpy() for k, v in example_inputs(model.spec, t_len + 1, batch).items()}
+    state = model.initial_state(batch)
+    return Rollout(
+        obs,
+        np.zeros((t_len, batch), np.int64),
+        np.zeros((t_len, batch), np.float32),
+        np.zeros((t_len, batch), bool),
+        np.full((t_len, batch), -2.2, np.float32),
+        np.zeros((t_len + 1, batch), bool) if starts is None else starts,
+        0,
+        tuple(s.numpy() for s in state) if state is not None else None,
+    )
+
+
 def bench_models(gflops: float, batch: int = 16, repeats: int = 200) -> list[dict]:
     """Per model: parameters, inference of one batch (acting), one learner update (T=5 x batch) and its
     FLOPs, and the samples/s the update could reach if it ran at `gflops` (`matmul_gflops`)."""
@@ -114,17 +131,7 @@ def bench_models(gflops: float, batch: int = 16, repeats: int = 200) -> list[dic
                 model(x, state)
             infer = (time.perf_counter() - t0) / repeats
         t_len = 5
-        obs = {k: v.numpy() for k, v in example_inputs(spec, t_len + 1, batch).items()}
-        rollout = Rollout(
-            obs,
-            np.zeros((t_len, batch), np.int64),
-            np.zeros((t_len, batch), np.float32),
-            np.zeros((t_len, batch), bool),
-            np.full((t_len, batch), -2.2, np.float32),
-            np.zeros((t_len + 1, batch), bool),
-            0,
-            tuple(s.numpy() for s in state) if state is not None else None,
-        )
+        rollout = example_rollout(model, t_len, batch)
         learner = Learner(model, LearnerConfig())
         n = max(10, repeats // 10)
         t0 = time.perf_counter()

@@ -7,28 +7,17 @@ import time
 import numpy as np
 import torch
 
+from ctxnav.benchmarks.learning import example_rollout
 from ctxnav.context.grid import GridConfig
 from ctxnav.learning.learner import Learner, LearnerConfig
-from ctxnav.learning.rollout import Rollout
-from ctxnav.models.policies import ModelConfig, build_model, example_inputs
+from ctxnav.models.policies import ModelConfig, build_model
 
 torch.set_num_threads(1)
 model = build_model(ModelConfig(name="ours_lstm"), GridConfig())
 T, B = 5, 32
-obs = {k: v.numpy() for k, v in example_inputs(model.spec, T + 1, B).items()}
 starts = np.zeros((T + 1, B), bool)
 starts[2, :4] = True
-state = tuple(s.numpy() for s in model.initial_state(B))
-rollout = Rollout(
-    obs,
-    np.zeros((T, B), np.int64),
-    np.zeros((T, B), np.float32),
-    np.zeros((T, B), bool),
-    np.full((T, B), -2.2, np.float32),
-    starts,
-    0,
-    state,
-)
+rollout = example_rollout(model, T, B, starts)
 learner = Learner(model, LearnerConfig())
 for _ in range(5):
     learner.update(rollout)
