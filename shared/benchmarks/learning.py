@@ -54,7 +54,7 @@ def bench_grid(world: WorldConfig, repeats: int = 2000) -> dict:
 
 def matmul_gflops(m: int = 2048, k: int = 2048, n: int = 2048, repeats: int = 20, warmup_s: float = 1.0) -> float:
     """One thread's float32 rate (GFLOP/s) on an (m, k) x (k, n) matrix product, the best of `repeats`
-    after `warmup_s` of products (on the project's VM the rate climbs from about 55 to 85 GFLOP/s over
+    after `warmup_s` of products (on the project's VM the rate climbed from about 55 to 95 GFLOP/s over
     the first second). On a large square product it is about the most this CPU computes a second, so
     an update's FLOPs over it bound the update's samples/s from above."""
     torch.set_num_threads(1)
