@@ -9,11 +9,13 @@ import time
 import torch
 
 from ctxnav.context.grid import GridConfig
+from ctxnav.learning.learner import LearnerConfig
 from ctxnav.models.policies import ModelConfig, build_model
 
 torch.set_num_threads(1)
 BLOCK = 131072  # elements: 512 kB of float32, half a core's L2 cache here
-LR, ALPHA, EPS = 7e-4, 0.99, 1e-5  # the learner's defaults
+LEARNER = LearnerConfig()  # the learner's RMSProp settings
+LR, ALPHA, EPS = LEARNER.learning_rate, LEARNER.rmsprop_alpha, LEARNER.rmsprop_eps
 params = list(build_model(ModelConfig(name=sys.argv[1]), GridConfig()).parameters())
 for p in params:
     p.grad = torch.randn_like(p)
