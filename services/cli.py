@@ -91,6 +91,7 @@ EXPERIMENT_FLAGS = (
     Flag("--gamma", "learner.gamma"),
     Flag("--lr", "learner.learning_rate"),
     Flag("--rmsprop-eps", "learner.rmsprop_eps"),
+    Flag("--products", "learner.products"),
     Flag("--entropy", "learner.entropy_coef"),
     Flag("--reward-clip", "learner.reward_clip"),
     Flag("--seed", "seed"),
@@ -221,6 +222,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     suites |= {"throughput": throughput, "startup": startup, "soak": soak}
     suite = suites[args.suite]
     options = {"model": args.model} if args.suite in ("throughput", "soak") else {}
+    if args.suite == "throughput":
+        options["products"] = args.products
     if args.suite == "soak":
         options["config"] = config_from_flags(soak.SoakConfig, args)
     result = suite.run(quick=args.quick, **options)
@@ -498,6 +501,11 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--quick", action="store_true", help="smaller images and fewer repeats")
     p.add_argument("--model", default="ours_grid", help="throughput and soak: the policy the cluster runs")
+    p.add_argument(
+        "--products",
+        default="float32",
+        help="throughput: the learner's operand dtype for its largest products, float32 or bfloat16 (learner.products)",
+    )
     p.add_argument("--json", help="write the results as JSON here")
     from ctxnav.services.soak import SoakConfig
 

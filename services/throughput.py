@@ -46,9 +46,10 @@ EXPERIMENT = ExperimentConfig(
 )
 
 
-def experiment(model: str = "ours_grid") -> ExperimentConfig:
-    """The bench's run with `model` in place of the default."""
-    return replace(EXPERIMENT, model=ModelConfig(name=model))
+def experiment(model: str = "ours_grid", products: str = "float32") -> ExperimentConfig:
+    """The bench's run with `model` in place of the default, its learner's largest products on `products`."""
+    learner = replace(EXPERIMENT.learner, products=products)
+    return replace(EXPERIMENT, model=ModelConfig(name=model), learner=learner)
 
 
 def warm_cache(exp: ExperimentConfig) -> None:
@@ -208,11 +209,11 @@ def stages(exp: ExperimentConfig, rollouts: int = 200) -> dict:
     }
 
 
-def run(quick: bool = False, model: str = "ours_grid") -> dict:
+def run(quick: bool = False, model: str = "ours_grid", products: str = "float32") -> dict:
     """Stages, then 1 and 2 actors on a warm cache, then (models without CNN features) 1 on a cold one:
     a cold actor of a model with CNN features renders RGB frames and runs the CNN for minutes
     before its first frame (docs/features.md), which `ctxnav bench startup` is there to show."""
-    exp = experiment(model)
+    exp = experiment(model, products)
     warm_cache(exp)
     load_before = os.getloadavg()[0]
     per_stage = stages(exp, 50 if quick else 200)
@@ -222,6 +223,7 @@ def run(quick: bool = False, model: str = "ours_grid") -> dict:
         runs.append(end_to_end(exp, 1, 2 * seconds, 0, cold=True))
     return {
         "model": model,
+        "products": products,
         "stages": per_stage,
         "end_to_end": runs,
         "grid": GridConfig().size,
@@ -233,7 +235,8 @@ def run(quick: bool = False, model: str = "ours_grid") -> dict:
 def table(result: dict) -> str:
     s = result["stages"]
     lines = [
-        f"model {result['model']}; per-frame cost of each stage (one process, {s['frames']} frames,"
+        f"model {result['model']} (learner's products: {result['products']}); per-frame cost of each"
+        f" stage (one process, {s['frames']} frames,"
         f" rollout message {s['rollout_kb']:.0f} kB):"
     ]
     for key, label in (

@@ -62,3 +62,31 @@ def test_flop_count_holds_every_product_of_the_layers_forward_and_backward():
         y.sum().backward()
 
     assert count_flops(forward_backward) == layers * t * b * 48 * h * h
+
+
+def _run(lstm, x, state, starts, products):
+    """Outputs, final state and every gradient of one weighted loss over them."""
+    lstm.zero_grad()
+    x.grad = None
+    y, (h, c) = lstm_with_resets(lstm, x, state, starts, products)
+    (y * torch.linspace(-1, 1, y.shape[-1])).sum().add(h.sum() + c.sum()).backward()
+    return [y.detach(), h.detach(), c.detach()], [x.grad.clone(), *(p.grad.clone() for p in lstm.parameters())]
+
+
+def test_bfloat16_products_stay_near_float32_and_keep_float32_results():
+    """The learner's `products="bfloat16"` in the LSTM: operands rounded to 8 bits of mantissa, so close to
+    float32 but not equal; everything returned (outputs, state, gradients) stays float32."""
+    torch.manual_seed(0)
+    lstm = torch.nn.LSTM(64, 64, num_layers=3)
+    t, b = 5, 8
+    x = torch.randn(t, b, 64, requires_grad=True)
+    state = (torch.randn(3, b, 64), torch.randn(3, b, 64))
+    starts = torch.rand(t, b) < 0.3
+    wide_out, wide_grads = _run(lstm, x, state, starts, None)
+    narrow_out, narrow_grads = _run(lstm, x, state, starts, torch.bfloat16)
+    for a, r in zip(narrow_out + narrow_grads, wide_out + wide_grads):
+        assert a.dtype == torch.float32 and a.shape == r.shape
+        assert not torch.equal(a, r)  # the products did run on rounded operands
+        cosine = torch.nn.functional.cosine_similarity(a.flatten(), r.flatten(), dim=0)
+        assert cosine > 0.995, cosine
+    assert (narrow_out[0] - wide_out[0]).abs().max() < 0.05

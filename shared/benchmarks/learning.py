@@ -52,13 +52,20 @@ def bench_grid(world: WorldConfig, repeats: int = 2000) -> dict:
     }
 
 
-def matmul_gflops(m: int = 2048, k: int = 2048, n: int = 2048, repeats: int = 20, warmup_s: float = 1.0) -> float:
-    """One thread's float32 rate (GFLOP/s) on an (m, k) x (k, n) matrix product, the best of `repeats`
+def matmul_gflops(
+    m: int = 2048,
+    k: int = 2048,
+    n: int = 2048,
+    repeats: int = 20,
+    warmup_s: float = 1.0,
+    dtype: torch.dtype = torch.float32,
+) -> float:
+    """One thread's rate (GFLOP/s) on an (m, k) x (k, n) matrix product in `dtype`, the best of `repeats`
     after `warmup_s` of products (on the project's VM the rate climbed from about 55 to 95 GFLOP/s over
-    the first second). On a large square product it is about the most this CPU computes a second, so
-    an update's FLOPs over it bound the update's samples/s from above."""
+    the first second). On a large square float32 product it is about the most this CPU computes a
+    second in float32, so an update's FLOPs over it bound the update's samples/s from above."""
     torch.set_num_threads(1)
-    a, b, out = torch.randn(m, k), torch.randn(k, n), torch.empty(m, n)
+    a, b, out = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype), torch.empty(m, n, dtype=dtype)
     start = time.perf_counter()
     while time.perf_counter() - start < warmup_s:
         torch.mm(a, b, out=out)
@@ -134,10 +141,10 @@ def bench_models(gflops: float, batch: int = 16, repeats: int = 200) -> list[dic
         rollout = example_rollout(model, t_len, batch)
         learner = Learner(model, LearnerConfig())
         n = max(10, repeats // 10)
-        t0 = time.perf_counter()
-        for _ in range(n):
-            learner.update(rollout)
-        update = (time.perf_counter() - t0) / n
+        update = _update_seconds(learner, rollout, n)
+        # the learner's option of bfloat16 operands for its largest products (LearnerConfig.products)
+        bf16 = _update_seconds(Learner(model, LearnerConfig(products="bfloat16")), rollout, n)
+        rollout.policy_version = learner.version
         flops_per_sample = count_flops(functools.partial(learner.update, rollout)) / (t_len * batch)
         checkpoint_ms, checkpoint_mb = bench_checkpoint(learner)
         rows.append(
@@ -148,6 +155,7 @@ def bench_models(gflops: float, batch: int = 16, repeats: int = 200) -> list[dic
                 "infer_ms": infer * 1e3,
                 "update_ms": update * 1e3,
                 "update_samples_per_s": t_len * batch / update,
+                "update_ms_bfloat16": bf16 * 1e3,
                 "update_mflop_per_sample": flops_per_sample / 1e6,
                 "ceiling_samples_per_s": gflops * 1e9 / flops_per_sample,
                 "checkpoint_ms": checkpoint_ms,
@@ -155,6 +163,18 @@ def bench_models(gflops: float, batch: int = 16, repeats: int = 200) -> list[dic
             }
         )
     return rows
+
+
+def _update_seconds(learner: Learner, rollout: Rollout, repeats: int) -> float:
+    """Mean wall time of one update, after one untimed (the first allocates the optimiser's state); the
+    rollout made as fresh as in a running cluster each time, so that none is dropped as stale."""
+    times = []
+    for _ in range(repeats + 1):
+        rollout.policy_version = learner.version
+        t0 = time.perf_counter()
+        learner.update(rollout)
+        times.append(time.perf_counter() - t0)
+    return statistics.mean(times[1:])
 
 
 def bench_checkpoint(learner: Learner, repeats: int = 5) -> tuple[float, float]:
@@ -180,6 +200,9 @@ def run(quick: bool = False) -> dict:
         "grid": bench_grid(world, repeats=200 if quick else 2000),
         "matmul_gflops": gflops,
         "lstm_products_gflops": {name: matmul_gflops(*shape, repeats=50) for name, shape in LSTM_PRODUCTS.items()},
+        "lstm_products_gflops_bfloat16": {
+            name: matmul_gflops(*shape, repeats=50, dtype=torch.bfloat16) for name, shape in LSTM_PRODUCTS.items()
+        },
         "models": bench_models(gflops, repeats=20 if quick else 200),
     }
 
@@ -191,14 +214,19 @@ def table(result: dict) -> str:
         f" all states average {g['boxes_mean_all_states']:.1f}): {g['grid_us']:.1f} us per grid (median)",
         f"one thread's float32 matrix product (2048 x 2048): {result['matmul_gflops']:.1f} GFLOP/s; an update's"
         " MFLOP per sample at that rate give its ceiling in samples/s; ours_lstm's own products:",
-        *(f"  {name}: {rate:.1f} GFLOP/s" for name, rate in result["lstm_products_gflops"].items()),
+        *(
+            f"  {name}: {rate:.1f} GFLOP/s (bfloat16: {result['lstm_products_gflops_bfloat16'][name]:.1f})"
+            for name, rate in result["lstm_products_gflops"].items()
+        ),
+        "bf16: the update with bfloat16 operands for the visual branch's and the LSTM's products (learner.products)",
         "",
-        f"{'model':<20} {'params':>9} {'infer ms (b=16)':>16} {'update ms (5x16)':>17} {'samples/s':>10}"
+        f"{'model':<20} {'params':>9} {'infer ms (b=16)':>16} {'update ms (5x16)':>17} {'bf16':>7} {'samples/s':>10}"
         f" {'MFLOP/sample':>13} {'ceiling':>8} {'checkpoint ms':>14} {'MB':>6}",
     ]
     for r in result["models"]:
         lines.append(
             f"{r['model']:<20} {r['parameters']:>9} {r['infer_ms']:>16.2f} {r['update_ms']:>17.2f}"
+            f" {r['update_ms_bfloat16']:>7.2f}"
             f" {r['update_samples_per_s']:>10.0f} {r['update_mflop_per_sample']:>13.1f}"
             f" {r['ceiling_samples_per_s']:>8.0f} {r['checkpoint_ms']:>14.1f} {r['checkpoint_mb']:>6.1f}"
         )

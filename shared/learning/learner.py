@@ -22,6 +22,8 @@ from ctxnav.models.policies import to_tensors
 
 log = logging.getLogger(__name__)
 
+PRODUCTS = ("float32", "bfloat16")  # LearnerConfig.products' choices
+
 
 @dataclass(frozen=True)
 class LearnerConfig:
@@ -38,6 +40,10 @@ class LearnerConfig:
     rho_bar: float = 1.0  # V-trace truncation of importance weights (IMPALA)
     c_bar: float = 1.0  # V-trace truncation of the trace coefficients (IMPALA)
     max_policy_lag: int = 20  # rollouts more versions behind than this are dropped, not learned from
+    products: str = "float32"  # operand dtype of the update's largest matrix products, the visual branch's
+    # first layer's and the LSTM's: float32, or bfloat16 (8 bits of mantissa; weights, activations and
+    # gradients stay float32), faster only where the CPU multiplies bfloat16 natively (docs/benchmarks.md);
+    # actors and evaluators run float32 either way
 
     def __post_init__(self) -> None:
         checks = {
@@ -58,6 +64,8 @@ class LearnerConfig:
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"learner.{name} has an invalid value: {getattr(self, name)!r}")
+        if self.products not in PRODUCTS:
+            raise ValueError(f"learner.products must be one of {', '.join(PRODUCTS)}, got {self.products!r}")
 
 
 @dataclass
@@ -90,6 +98,7 @@ class Learner:
         self.updates = 0
         self.skipped_updates = 0
         self.dropped_rollouts = 0
+        self._products = getattr(torch, config.products)
 
     def checkpoint(self, config: dict) -> Checkpoint:
         """Everything needed to go on training from here; `config` is the run's config as plain data."""
@@ -135,11 +144,12 @@ class Learner:
         starts = torch.from_numpy(rollout.starts)
         state = None if rollout.initial_state is None else tuple(torch.from_numpy(s) for s in rollout.initial_state)
         self.model.train()
-        logits, values, final = self.model({k: v[:t_len] for k, v in obs.items()}, state, starts[:t_len])
+        products = self._products
+        logits, values, final = self.model({k: v[:t_len] for k, v in obs.items()}, state, starts[:t_len], products)
         # The last observation only bootstraps the value: without autograd, so that the backward
         # pass (above all the visual branch's weight gradient) runs over T steps, not T + 1.
         with torch.no_grad():
-            bootstrap = self.model({k: v[t_len:] for k, v in obs.items()}, final, starts[t_len:])[1][0]
+            bootstrap = self.model({k: v[t_len:] for k, v in obs.items()}, final, starts[t_len:], products)[1][0]
         actions = torch.from_numpy(rollout.actions)
         log_probs = torch.log_softmax(logits, dim=-1)
         action_logp = log_probs.gather(-1, actions[..., None])[..., 0]

@@ -30,6 +30,7 @@ from ctxnav.context.grid import GridConfig
 from ctxnav.context.relations import NUM_CLASSES
 from ctxnav.models.gcn import GraphBranch, GraphInputs
 from ctxnav.models.lstm import lstm_with_resets
+from ctxnav.models.products import linear
 from ctxnav.world.navigation import ACTIONS
 
 NUM_ACTIONS = len(ACTIONS)
@@ -153,14 +154,15 @@ class ActorCritic(nn.Module):
         self.policy = nn.Linear(h, NUM_ACTIONS)
         self.value = nn.Linear(h, 1)
 
-    def embed(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
+    def embed(self, inputs: dict[str, torch.Tensor], products: torch.dtype | None = None) -> torch.Tensor:
         parts = []
         if self.spec.grid:
             grids = torch.cat([inputs[GRID], inputs[DEPTH]], dim=1) if self.spec.depth else inputs[GRID]
             parts.append(self.context(grids))
         if self.spec.features:
             # float16 as the feature cache holds them (half the bytes to stack, send and batch), widened here
-            parts.append(self.visual(inputs[FEATURES].flatten(1).float()))
+            # the model's largest layer but the LSTM's: its products on `products` operands if asked
+            parts.append(torch.relu(linear(self.visual[0], inputs[FEATURES].flatten(1).float(), products)))
         if self.spec.target_embedding:
             parts.append(self.semantic(inputs[TARGET]))
         if self.spec.class_scores:
@@ -173,17 +175,25 @@ class ActorCritic(nn.Module):
         zeros = torch.zeros(self.config.lstm_layers, batch, self.config.hidden)
         return zeros, zeros.clone()
 
-    def forward(self, inputs: dict[str, torch.Tensor], state=None, starts: torch.Tensor | None = None):
+    def forward(
+        self,
+        inputs: dict[str, torch.Tensor],
+        state=None,
+        starts: torch.Tensor | None = None,
+        products: torch.dtype | None = None,
+    ):
         """Inputs shaped (T, B, ...) -> logits (T, B, 9), values (T, B), final recurrent state.
 
-        `starts` (T, B) marks the first step of an episode, where the LSTM state is reset.
+        `starts` (T, B) marks the first step of an episode, where the LSTM state is reset;
+        `products` the operand dtype of the visual branch's and the LSTM's matrix products
+        (`ctxnav.models.products`; None: float32, as the weights).
         """
         t, b = inputs[TARGET_ID].shape
-        x = self.embed({k: v.flatten(0, 1) for k, v in inputs.items() if k != TARGET_ID})
+        x = self.embed({k: v.flatten(0, 1) for k, v in inputs.items() if k != TARGET_ID}, products)
         if self.spec.recurrent:
             # the whole rollout in one pass per layer, the state reset at starts (ctxnav.models.lstm)
             state = state if state is not None else self.initial_state(b)
-            y, state = lstm_with_resets(self.lstm, x.view(t, b, -1), state, starts)
+            y, state = lstm_with_resets(self.lstm, x.view(t, b, -1), state, starts, products)
             x = y.flatten(0, 1)
         else:
             x = self.fc(x)
@@ -202,7 +212,7 @@ class RandomPolicy(nn.Module):
     def initial_state(self, batch: int) -> None:
         return None
 
-    def forward(self, inputs: dict[str, torch.Tensor], state=None, starts=None):
+    def forward(self, inputs: dict[str, torch.Tensor], state=None, starts=None, products=None):
         t, b = inputs[TARGET_ID].shape
         return torch.zeros(t, b, NUM_ACTIONS), torch.zeros(t, b), None
 

@@ -1,7 +1,9 @@
 """One `ours_lstm` learner update of the services' size (2 rollouts: T = 5 steps of 32 slots, an episode
 start inside), timed in one process on one thread:
-`.venv/bin/python docs/evidence/issue10/lstm_ceiling/update_160.py`."""
+`.venv/bin/python docs/evidence/issue10/lstm_ceiling/update_160.py [float32|bfloat16]` (the learner's
+`products`, default float32)."""
 
+import sys
 import time
 
 import numpy as np
@@ -18,12 +20,14 @@ T, B = 5, 32
 starts = np.zeros((T + 1, B), bool)
 starts[2, :4] = True
 rollout = example_rollout(model, T, B, starts)
-learner = Learner(model, LearnerConfig())
-for _ in range(5):
+products = sys.argv[1] if len(sys.argv) > 1 else "float32"
+learner = Learner(model, LearnerConfig(products=products))
+n, times = 20, []
+for _ in range(5 + n):
+    rollout.policy_version = learner.version  # fresh: a rollout over 20 versions behind is dropped untimed
+    t0 = time.perf_counter()
     learner.update(rollout)
-n = 20
-t0 = time.perf_counter()
-for _ in range(n):
-    learner.update(rollout)
-update = (time.perf_counter() - t0) / n
-print(f"ours_lstm update: {update * 1e3:.1f} ms for {T * B} samples = {update / (T * B) * 1e6:.0f} us a sample")
+    times.append(time.perf_counter() - t0)
+update = sum(times[5:]) / n
+per_sample = update / (T * B) * 1e6
+print(f"ours_lstm update ({products} products): {update * 1e3:.1f} ms for {T * B} samples, {per_sample:.0f} us each")
