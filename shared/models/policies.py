@@ -162,7 +162,8 @@ class ActorCritic(nn.Module):
         if self.spec.features:
             # float16 as the feature cache holds them (half the bytes to stack, send and batch), widened here
             # the model's largest layer but the LSTM's: its products on `products` operands if asked
-            parts.append(torch.relu(linear(self.visual[0], inputs[FEATURES].flatten(1).float(), products)))
+            fc, relu = self.visual
+            parts.append(relu(linear(fc, inputs[FEATURES].flatten(1).float(), products)))
         if self.spec.target_embedding:
             parts.append(self.semantic(inputs[TARGET]))
         if self.spec.class_scores:
