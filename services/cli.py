@@ -413,10 +413,11 @@ def cmd_detector(args: argparse.Namespace) -> int:
     if not args.weights:
         raise ValueError(f"detector {args.action} needs --weights (a detector.pt that `ctxnav detector train` wrote)")
     if args.action == "eval":
-        overall, result = detector.evaluate(
+        overall, single, result = detector.evaluate(
             args.weights, args.split, rooms, world, args.frames_per_scene, args.min_area
         )
         print(detector.metrics_table(overall, f"{args.split} scenes"))
+        print(f"  at the one threshold: {detector.f1_line(single)}")
         for room, figures in result["rooms"].items():
             print(f"  {room}: mAP@0.5 {100 * figures['map50']:.2f}, F1 {figures['f1']:.3f}")
         if args.json:

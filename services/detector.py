@@ -1,10 +1,12 @@
 """`ctxnav detector train|eval|show`: the learned detector's training, its metrics and its pictures.
 
 train: render (or load from the cache) sampled frames of the train scenes, train the CenterNet in the
-run folder (resumable: the same command continues a killed run), then choose the score threshold
-that maximises F1 on the train frames and store it in the weights file, which is what
-`--detector learned:PATH` reads. eval: mAP@0.5 (per class and mean, pycocotools) and F1 at the
-detector's threshold on a split's frames (train, or the unseen test scenes), as a table and JSON.
+run folder (resumable: the same command continues a killed run), then choose the score thresholds
+that maximise F1 on the train frames (one for all classes, and one per class) and store them in the
+weights file, which is what `--detector learned:PATH` reads (the per-class ones). Run again on a
+finished run, it only chooses them again. eval: mAP@0.5 (per class and mean, pycocotools) and F1 at
+the detector's thresholds on a split's frames (train, or the unseen test scenes), as a table and JSON,
+with F1 at its one threshold beside.
 show: per room type, frames of a split with the ground truth beside the detections (the paper's Fig. 4).
 fit-noise: a noise model of the detector from train frames (`--detector noisy:PATH` trains against it).
 """
@@ -21,8 +23,14 @@ import torch
 
 from ctxnav.perception.dataset import DetectorDataConfig, SceneFrames, load_frames, split_scene_ids
 from ctxnav.perception.learned import BATCH, LearnedDetector
-from ctxnav.perception.metrics import DetectionMetrics, best_f1_threshold, detection_metrics
+from ctxnav.perception.metrics import (
+    DetectionMetrics,
+    best_f1_class_thresholds,
+    best_f1_threshold,
+    detection_metrics,
+)
 from ctxnav.perception.noise import NoiseModel, fit_noise_model
+from ctxnav.perception.thresholds import describe
 from ctxnav.perception.training import CHECKPOINT_FILE, DetectorTrainConfig, DetectorTrainer
 from ctxnav.progress import Progress
 from ctxnav.service import setup_compute
@@ -83,30 +91,35 @@ def train(
     chosen = LearnedDetector(weights)
     truth, found = frame_truth(frames), frame_detections(chosen, frames, "scoring train frames")
     trainer.score_threshold = best_f1_threshold(truth, found)
+    trainer.class_thresholds = best_f1_class_thresholds(truth, found, len(CLASS_NAMES), trainer.score_threshold)
     trainer.save()
-    metrics = detection_metrics(truth, found, trainer.score_threshold, class_names=CLASS_NAMES)
-    write_json(Path(run_dir) / "train-metrics.json", metrics.to_dict())
+    single = detection_metrics(truth, found, trainer.score_threshold, class_names=CLASS_NAMES)
+    metrics = detection_metrics(truth, found, trainer.class_thresholds, class_names=CLASS_NAMES)
+    write_json(Path(run_dir) / "train-metrics.json", {**metrics.to_dict(), "single_threshold": _f1_part(single)})
     print(metrics_table(metrics, "train scenes (the frames trained on)"))
-    print(f"weights and the F1-best threshold {trainer.score_threshold:.3f} in {weights}")
+    print(f"  at the one threshold: {f1_line(single)}")
+    print(f"weights, the F1-best threshold {trainer.score_threshold:.3f} and the per-class ones in {weights}")
     return 0
 
 
 def evaluate(
     weights: str, split: str, rooms: tuple[str, ...], world: WorldConfig, count: int, min_area: int
-) -> tuple[DetectionMetrics, dict]:
-    """Metrics of the detector on `count` sampled frames per scene of `split`: overall (also as the
-    JSON-ready dict) and per room type."""
+) -> tuple[DetectionMetrics, DetectionMetrics, dict]:
+    """Metrics of the detector on `count` sampled frames per scene of `split`: overall at its thresholds,
+    overall at its one threshold, and both with the per-room-type figures as a JSON-ready dict."""
     setup_compute()
     detector = LearnedDetector(weights)
     frames = load_frames(_scene_ids(split, rooms), world, count, EVAL_SEED)
     truth, found = frame_truth(frames), frame_detections(detector, frames, f"detecting on {split}")
     overall = detection_metrics(truth, found, detector.threshold, min_area, CLASS_NAMES)
+    single = detection_metrics(truth, found, detector.single_threshold, min_area)
     result = {
         "weights": str(weights),
         "split": split,
         "frames": len(truth),
         "score_threshold": detector.threshold,
         "overall": overall.to_dict(),
+        "single_threshold": _f1_part(single),  # F1 at the file's one threshold, for comparison
         "rooms": {},
     }
     scene_of_frame = _frame_scenes(frames)
@@ -114,7 +127,7 @@ def evaluate(
         keep = [k for k, f in enumerate(scene_of_frame) if f.startswith(room)]
         room_truth, room_found = [truth[k] for k in keep], [found[k] for k in keep]
         result["rooms"][room] = detection_metrics(room_truth, room_found, detector.threshold, min_area).to_dict()
-    return overall, result
+    return overall, single, result
 
 
 def fit_noise(weights: str, rooms: tuple[str, ...], world: WorldConfig, count: int, out: str | Path) -> NoiseModel:
@@ -141,9 +154,19 @@ def metrics_table(metrics: DetectionMetrics, title: str) -> str:
     m = metrics
     return (
         f"{title}: {m.images} frames, {m.ground_truth} boxes ({m.ignored} ignored), {m.detections} detections\n"
-        f"  mAP@0.5 {100 * m.map50:.2f}   F1 {m.f1:.3f} (precision {m.precision:.3f}, recall {m.recall:.3f})"
-        f" at score >= {m.score_threshold:.3f}"
+        f"  mAP@0.5 {100 * m.map50:.2f}   {f1_line(m)}"
     )
+
+
+def f1_line(m: DetectionMetrics) -> str:
+    at = describe(m.score_threshold)
+    return f"F1 {m.f1:.3f} (precision {m.precision:.3f}, recall {m.recall:.3f}) at score >= {at}"
+
+
+def _f1_part(m: DetectionMetrics) -> dict:
+    """The threshold-dependent figures of `m` (mAP does not depend on it)."""
+    keys = ("f1", "precision", "recall", "score_threshold", "true_positives", "false_positives", "false_negatives")
+    return {k: getattr(m, k) for k in keys}
 
 
 def _draw(image: np.ndarray, boxes: np.ndarray, colour: tuple[int, int, int], scores: np.ndarray | None) -> np.ndarray:

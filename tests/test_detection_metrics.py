@@ -14,11 +14,14 @@ from ctxnav.perception.metrics import (
     _checked,
     _coco_evaluation,
     _matching,
+    above_threshold,
+    best_f1_class_thresholds,
     best_f1_threshold,
     detection_metrics,
     detections_from_boxes,
     empty_detections,
 )
+from ctxnav.perception.thresholds import class_thresholds
 from ctxnav.world.boxes import boxes_from_segmentation, empty_boxes
 
 
@@ -91,6 +94,68 @@ def test_f1_at_a_threshold_and_the_best_threshold_by_hand():
     # a threshold is inclusive: a detection scoring exactly 0.5 counts at the default threshold
     m = detection_metrics([gt((0, 0, 0, 10, 10))], [det((0, 0, 0, 10, 10, 0.5))])
     assert m.true_positives == 1
+
+
+# Two classes where one threshold cannot serve both: class 0 scores high (0.9 a hit, 0.8 a false one),
+# class 1 low (0.3 and 0.2 hits, 0.1 a false one). One threshold: best at 0.2, TP 3 of 3 boxes with 1
+# false (0.8): F1 6/7. Per class (0.9, 0.2): TP 3, no false detection: F1 1.
+SPLIT_GT = [gt((0, 0, 0, 10, 10)), gt((1, 0, 0, 10, 10), (1, 20, 0, 30, 10))]
+SPLIT_DET = [
+    det((0, 0, 0, 10, 10, 0.9), (0, 40, 40, 50, 50, 0.8)),
+    det((1, 0, 0, 10, 10, 0.3), (1, 20, 0, 30, 10, 0.2), (1, 40, 40, 50, 50, 0.1)),
+]
+
+
+def test_per_class_thresholds_by_hand():
+    assert best_f1_threshold(SPLIT_GT, SPLIT_DET) == pytest.approx(0.2)
+    assert detection_metrics(SPLIT_GT, SPLIT_DET, 0.2).f1 == pytest.approx(6 / 7)
+    # class 2 has no detection: it keeps the fallback
+    thresholds = best_f1_class_thresholds(SPLIT_GT, SPLIT_DET, num_classes=3, fallback=0.2)
+    assert thresholds == pytest.approx((0.9, 0.2, 0.2))
+    m = detection_metrics(SPLIT_GT, SPLIT_DET, thresholds)
+    assert (m.true_positives, m.false_positives, m.f1) == (3, 0, 1.0) and m.score_threshold == thresholds
+    assert json.loads(json.dumps(m.to_dict()))["score_threshold"] == pytest.approx([0.9, 0.2, 0.2])
+    assert len(above_threshold(SPLIT_DET[1], thresholds, 3)) == 2  # inclusive, as one threshold is
+    # a class whose every detection is false is cut above its top score (float32, as scores are): none kept
+    only_false = [gt((0, 0, 0, 10, 10)), gt()]
+    found = [det((0, 0, 0, 10, 10, 0.5)), det((1, 0, 0, 10, 10, 0.7))]
+    cut = best_f1_class_thresholds(only_false, found, num_classes=2, fallback=0.5)
+    assert cut[1] > np.float32(0.7) and len(above_threshold(found[1], cut, 2)) == 0
+    assert detection_metrics(only_false, found, cut).f1 == 1.0
+
+
+def test_per_class_thresholds_reach_the_best_f1_of_every_combination():
+    """Dinkelbach's rounds against brute force over all cuts of three classes on random frames."""
+    import itertools
+
+    rng = np.random.default_rng(3)
+    for trial in range(5):
+        truth, found = [], []
+        for _ in range(6):
+            boxes = [(int(rng.integers(3)), 20 * k, 0, 20 * k + 10, 10) for k in range(int(rng.integers(1, 5)))]
+            truth.append(gt(*boxes))
+            rows = [(c, x1 + int(rng.integers(0, 6)), 0, x2, 10, float(rng.random())) for c, x1, _, x2, _ in boxes]
+            rows += [(int(rng.integers(3)), 200, 0, 210, 10, float(rng.random())) for _ in range(int(rng.integers(3)))]
+            found.append(det(*rows))
+        chosen = best_f1_class_thresholds(truth, found, num_classes=3, fallback=0.5)
+        scores = [sorted({float(np.float32(r[5])) for f in found for r in f if r[0] == c}) for c in range(3)]
+        options = [[*s, 1.0] for s in scores]  # each class: a cut at any of its scores, or none kept
+        best = max(detection_metrics(truth, found, combo).f1 for combo in itertools.product(*options))
+        assert detection_metrics(truth, found, chosen).f1 == pytest.approx(best), trial
+        assert (
+            detection_metrics(truth, found, chosen).f1
+            >= detection_metrics(truth, found, best_f1_threshold(truth, found)).f1
+        )
+
+
+def test_a_per_class_threshold_is_checked():
+    with pytest.raises(ValueError, match=r"needs 2 values \(one per class\), got shape \(3,\)"):
+        class_thresholds((0.5, 0.5, 0.5), 2)
+    assert class_thresholds(0.25, 3).tolist() == [0.25] * 3
+    with pytest.raises(ValueError, match="has no threshold"):
+        detection_metrics(SPLIT_GT, SPLIT_DET, (0.5,))
+    with pytest.raises(ValueError, match=r"must be in \(0, 1\], got nan \(class 1\)"):
+        detection_metrics(SPLIT_GT, SPLIT_DET, (0.5, float("nan")))
 
 
 def test_iou_uses_exclusive_ends_and_matches_at_exactly_one_half():

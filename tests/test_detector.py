@@ -23,6 +23,7 @@ from ctxnav.perception.dataset import DetectorDataConfig, render_frames, scene_f
 from ctxnav.perception.learned import BATCH, LearnedDetector, detections_to_boxes, load_detector
 from ctxnav.perception.training import CHECKPOINT_FILE, AugmentConfig, DetectorTrainConfig, DetectorTrainer, augment
 from ctxnav.world.boxes import CLASS_ID, PIXELS, X1, X2, Y1, Y2, boxes_from_segmentation
+from ctxnav.world.classes import CLASS_NAMES
 from ctxnav.world.scene import Scene
 
 TINY = DetectorConfig(frame_width=160, frame_height=120, widths=(8, 16, 24, 32), head_width=16, output_stride=4)
@@ -194,13 +195,15 @@ def test_detections_cache_and_reload_to_the_same_grid(frames, small_world, tmp_p
     assert len(list((tmp_path / "cache").glob("bathroom_004-detections-*"))) == 2  # the threshold is in the key
 
 
-def pooled_decode(outputs, config: DetectorConfig, threshold: float) -> list[np.ndarray]:
+def pooled_decode(outputs, config: DetectorConfig, threshold) -> list[np.ndarray]:
     """CenterNet's decoding as written in its paper (every cell max-pooled, then the top k), the
     reference that `decode`'s candidates-only peak test must equal."""
     heat_logits, size_map, offset_map = outputs
     heat = torch.sigmoid(heat_logits.float())
-    peaks = heat * (torch.nn.functional.max_pool2d(heat, 3, 1, 1) == heat)
     n, c, h, w = heat.shape
+    floor = torch.as_tensor(threshold, dtype=torch.float32).expand(c).view(c, 1, 1)  # one, or one per class
+    # a peak below its class's floor is dropped before the top k, so the k kept are the best that pass
+    peaks = heat * ((torch.nn.functional.max_pool2d(heat, 3, 1, 1) == heat) & (heat >= floor))
     scores, flat = peaks.flatten(1).topk(config.max_detections)
     cls, cells = flat // (h * w), flat % (h * w)
     cy, cx = cells // w, cells % w
@@ -214,7 +217,7 @@ def pooled_decode(outputs, config: DetectorConfig, threshold: float) -> list[np.
         corners = [(x - hw).clamp(min=0), (y - hh).clamp(min=0)]
         corners += [(x + hw).clamp(max=config.frame_width), (y + hh).clamp(max=config.frame_height)]
         rows = torch.stack([cls[i].float(), *corners, scores[i]], -1)
-        out.append(rows[scores[i] >= threshold].numpy())
+        out.append(rows[scores[i] >= floor.flatten()[cls[i]]].numpy())
     return out
 
 
@@ -229,7 +232,8 @@ def test_decoding_keeps_exactly_the_max_pooled_peaks(stride):
     logits[2, 7] = -30.0  # a class with no candidate at all
     sizes, offsets = torch.rand(3, 2, h, w, generator=gen) * 9, torch.rand(3, 2, h, w, generator=gen)
     outputs = (logits.contiguous(memory_format=torch.channels_last), sizes, offsets)
-    for threshold in (0.01, 0.3, 0.9, 1.0):
+    per_class = tuple(np.linspace(0.01, 0.99, config.num_classes).tolist())  # class 5's plateau kept at 0.056
+    for threshold in (0.01, 0.3, 0.9, 1.0, per_class):
         ours, reference = decode(outputs, config, threshold), pooled_decode(outputs, config, threshold)
         assert [len(f) for f in ours] == [len(f) for f in reference]
         for a, b in zip(ours, reference):  # the same rows, best first; equal scores may come in either order
@@ -238,6 +242,8 @@ def test_decoding_keeps_exactly_the_max_pooled_peaks(stride):
     assert len(decode(outputs, config, 0.3)[0]) >= 9  # the plateau's cells
     with pytest.raises(ValueError, match=r"threshold must be in \(0, 1\]"):
         decode(outputs, config, 0.0)
+    with pytest.raises(ValueError, match=f"needs {config.num_classes} values"):
+        decode(outputs, config, per_class[:-1])
 
 
 def test_detections_become_box_rows_the_grid_reads():
@@ -307,10 +313,17 @@ def test_the_detector_commands_train_resume_score_and_draw(tmp_path):
     weights = tmp_path / "run" / CHECKPOINT_FILE
     state = torch.load(weights, weights_only=True)
     assert state["step"] == 4 and state["score_threshold"] is not None
+    assert len(state["class_thresholds"]) == len(CLASS_NAMES) and 0 < min(state["class_thresholds"]) <= 1
+    # the file's per-class thresholds are what the loop uses; a threshold given overrides them
+    assert LearnedDetector(weights).threshold == tuple(state["class_thresholds"])
+    assert LearnedDetector(weights, threshold=0.4).threshold == 0.4
+    assert LearnedDetector(weights).single_threshold == state["score_threshold"]
     scored = ctxnav("eval", "--weights", str(weights), "--json", str(tmp_path / "test.json"))
     assert scored.returncode == 0, scored.stderr
     result = json.loads((tmp_path / "test.json").read_text())
     assert result["split"] == "test" and result["frames"] == 15 and 0 <= result["overall"]["map50"] <= 1
+    assert result["score_threshold"] == state["class_thresholds"] and "at the one threshold: F1" in scored.stdout
+    assert result["single_threshold"]["score_threshold"] == state["score_threshold"]
     assert set(result["rooms"]) == {"bathroom"} and "bathroom: mAP@0.5" in scored.stdout
     drawn = ctxnav("show", "--weights", str(weights), "--frames", "2", "--out-dir", str(tmp_path))
     assert drawn.returncode == 0, drawn.stderr

@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ctxnav.perception.thresholds import Threshold, class_thresholds
 from ctxnav.world.boxes import CLASS_ID, X1, X2, Y1, Y2
 from ctxnav.world.classes import CLASS_NAMES
 
@@ -271,15 +272,16 @@ def detection_loss(outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], tar
 
 # -- decoding --------------------------------------------------------------------------------------
 def decode(
-    outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], config: DetectorConfig, threshold: float
+    outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], config: DetectorConfig, threshold: Threshold
 ) -> list[np.ndarray]:
     """Each frame's detections (`ctxnav.perception.metrics.DETECTION_COLUMNS`: class, x1, y1, x2, y2,
-    score) in frame pixels, score >= `threshold`, at most `max_detections`, best first."""
-    if not 0 < threshold <= 1:
-        raise ValueError(f"a detection threshold must be in (0, 1], got {threshold}")
+    score) in frame pixels, score >= `threshold` (one, or one per class), at most `max_detections`,
+    best first."""
     heat_logits, size_map, offset_map = outputs
     heat = torch.sigmoid(heat_logits.float()).contiguous()
     n, c, h, w = heat.shape
+    # float32, the scores' own type, so a threshold set just above a score (none kept) stays above it
+    floor = torch.from_numpy(class_thresholds(threshold, c).astype(np.float32)).view(c, 1, 1)
     sx, sy = config.frame_width / w, config.frame_height / h
     frames = []
     for i in range(n):
@@ -287,7 +289,7 @@ def decode(
         # peak (no higher score in the 3x3 around, max_pool2d's rule; an edge cell's outside neighbours
         # clamp to cells of the same window) is exact and skips the pooling of every cell, which cost
         # most of a stride-4 frame's time (docs/benchmarks.md).
-        cls, cy, cx = (heat[i] >= threshold).nonzero(as_tuple=True)
+        cls, cy, cx = (heat[i] >= floor).nonzero(as_tuple=True)
         scores = heat[i, cls, cy, cx]
         highest = scores.clone()
         for dy in (-1, 0, 1):

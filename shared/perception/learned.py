@@ -2,8 +2,9 @@
 
 A frozen detector's output for a state never changes, so (like the CNN features) each scene's
 detections are computed once for every state and cached on disk, keyed by the scene's render
-settings, the weights file's digest and the score threshold; a different weights file can never
-reuse them. The rows have `BOX_COLUMNS`' layout, so the context grid is built from them exactly as
+settings, the weights file's digest and the score threshold (the file's per-class thresholds where
+it has them, else its one threshold); a different weights file can never reuse them. The rows have
+`BOX_COLUMNS`' layout, so the context grid is built from them exactly as
 from ground truth: `instance` is -1 (a detector knows no instances) and `pixels` is the box's area.
 """
 
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 
 from ctxnav.perception.centernet import CenterNet, DetectorConfig, decode, preprocess
+from ctxnav.perception.thresholds import Threshold, class_thresholds
 from ctxnav.perception.training import read_checkpoint
 from ctxnav.progress import Progress
 from ctxnav.storage import CacheError, key_hash, read_npz, write_npz
@@ -62,7 +64,7 @@ class LearnedDetector:
     def __init__(
         self,
         path: str | Path,
-        threshold: float | None = None,
+        threshold: Threshold | None = None,
         cache_dir: str | Path | None = None,
         show_progress: bool = True,
     ) -> None:
@@ -70,8 +72,15 @@ class LearnedDetector:
         self.model, state = load_detector(self.path)
         self.config: DetectorConfig = self.model.config
         chosen = state.get("score_threshold")  # None until training has finished and chosen it
-        fallback = chosen if chosen is not None else DEFAULT_THRESHOLD
-        self.threshold = float(threshold if threshold is not None else fallback)
+        # the one threshold of best F1 on the train frames (also kept beside per-class ones: eval reports both)
+        self.single_threshold = float(chosen if chosen is not None else DEFAULT_THRESHOLD)
+        if threshold is None:  # the file's own: per class where training chose them (files since 2026-12-25)
+            threshold = state.get("class_thresholds") or self.single_threshold
+        self.threshold: float | tuple[float, ...] = (
+            float(threshold)
+            if np.isscalar(threshold)
+            else tuple(map(float, class_thresholds(threshold, self.config.num_classes)))
+        )
         self.digest = hashlib.sha256(self.path.read_bytes()).hexdigest()[:16]
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.show_progress = show_progress  # a line per scene labelled (off in `precompute_detections`' workers)
@@ -79,13 +88,14 @@ class LearnedDetector:
 
     def key(self) -> dict:
         """What decides a scene's detections besides the scene: the weights and the threshold."""
-        return {"detector": self.digest, "threshold": self.threshold}
+        threshold = self.threshold if isinstance(self.threshold, float) else list(self.threshold)  # as JSON reads it
+        return {"detector": self.digest, "threshold": threshold}
 
     def detect(self, scene: Scene, state: int) -> np.ndarray:
         boxes, offsets = self._scene_detections(scene)
         return boxes[offsets[state] : offsets[state + 1]]
 
-    def detections(self, rgb: np.ndarray, threshold: float | None = None) -> list[np.ndarray]:
+    def detections(self, rgb: np.ndarray, threshold: Threshold | None = None) -> list[np.ndarray]:
         """(N, H, W, 3) uint8 frames -> each frame's (K, 6) detections (`DETECTION_COLUMNS`) scoring at
         least `threshold` (default: the detector's own), best first."""
         h, w = rgb.shape[1:3]
@@ -154,7 +164,7 @@ class LearnedDetector:
 _worker_detector: LearnedDetector | None = None
 
 
-def _detections_job(job: tuple[str, int, WorldConfig, str, float], progress: StateCount) -> None:
+def _detections_job(job: tuple[str, int, WorldConfig, str, Threshold], progress: StateCount) -> None:
     """One scene's detections into the cache (a worker: one torch thread, its detector kept), its states
     reported to `progress` as they are done."""
     global _worker_detector

@@ -13,12 +13,13 @@ pycocotools measures a box as [x, y, w, h] and its IoU uses w and h as they are 
 in any image, so no detection is ever dropped (darknet's and VOC's mAP, where YOLOv3's numbers come
 from, use them all too).
 
-F1, precision and recall count the detections with score >= a threshold. They are matched exactly as
+F1, precision and recall count the detections with score >= a threshold (one for all classes, or one
+per class: `ctxnav.perception.thresholds`). They are matched exactly as
 COCOeval matches them (the same IoU code, the same order), so the two metrics never disagree about a
 box: per image and class in descending score order, each detection takes the unmatched ground-truth
 box of highest IoU >= 0.5, preferring counted boxes to ignored ones. Because that matching is greedy
 by score, the matching at a threshold is the full matching cut at that score, which is how
-`best_f1_threshold` scores every threshold at once.
+`best_f1_threshold` scores every threshold at once (and `best_f1_class_thresholds` every class's).
 
 `min_area` ignores ground-truth boxes whose box area is below it, through COCOeval's own area range:
 such a box need not be found (no false negative), a detection matched to it is neither a true nor a
@@ -39,6 +40,7 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
+from ctxnav.perception.thresholds import Threshold, class_thresholds
 from ctxnav.world.boxes import BOX_COLUMNS, CLASS_ID, X1, X2, Y1, Y2
 
 DETECTION_COLUMNS = ("class_id", "x1", "y1", "x2", "y2", "score")
@@ -61,6 +63,12 @@ def detections_from_boxes(boxes: np.ndarray, score: float = 1.0) -> np.ndarray:
     return out
 
 
+def above_threshold(detections: np.ndarray, threshold: Threshold, num_classes: int) -> np.ndarray:
+    """The rows of (K, 6) `detections` that score at least their class's threshold (inclusive)."""
+    floor = class_thresholds(threshold, num_classes)
+    return detections[detections[:, D_SCORE] >= floor[detections[:, D_CLASS_ID].astype(np.int64)]]
+
+
 @dataclass(frozen=True)
 class DetectionMetrics:
     """mAP@0.5 over the classes present, and F1 / precision / recall at `score_threshold`.
@@ -75,7 +83,7 @@ class DetectionMetrics:
     f1: float
     precision: float
     recall: float
-    score_threshold: float
+    score_threshold: float | tuple[float, ...]  # one for all classes, or one per class id
     min_area: int
     images: int
     ground_truth: int
@@ -109,17 +117,19 @@ class _Image:
 def detection_metrics(
     ground_truth: Sequence[np.ndarray],
     detections: Sequence[np.ndarray],
-    score_threshold: float = 0.5,
+    score_threshold: Threshold = 0.5,
     min_area: int = 0,
     class_names: Sequence[str] | None = None,
 ) -> DetectionMetrics:
-    """mAP@0.5 (pycocotools) and F1 at `score_threshold` of `detections` against `ground_truth`, per image.
+    """mAP@0.5 (pycocotools) and F1 at `score_threshold` (one, or one per class id) of `detections`
+    against `ground_truth`, per image.
 
     `class_names` (indexed by class id, e.g. `ctxnav.world.classes.CLASS_NAMES`) names the classes in
     `to_dict` and bounds the class ids. Raises ValueError on malformed input, and when no ground-truth
     box is counted at all: then neither AP nor recall has a meaning.
     """
-    if math.isnan(score_threshold):
+    per_class = not np.isscalar(score_threshold)
+    if not per_class and math.isnan(score_threshold):
         raise ValueError("score_threshold is NaN")
     images = _checked(ground_truth, detections, min_area, class_names)
     counted = _counted(images, min_area)
@@ -129,7 +139,14 @@ def detection_metrics(
         int(c): float(precision[:, k].mean()) for k, c in enumerate(evaluation.params.catIds) if precision[0, k] >= 0
     }
     scores, outcomes, _ = _matching(images, min_area)
-    kept = outcomes[scores >= score_threshold]
+    if per_class:
+        floors = class_thresholds(score_threshold, len(score_threshold))
+        classes = np.concatenate([np.zeros(0, np.int64), *(im.det_class for im in images)])
+        if len(classes) and classes.max() >= len(floors):
+            raise ValueError(f"a detection of class {classes.max()} has no threshold ({len(floors)} given)")
+        kept = outcomes[scores >= floors[classes]]
+    else:
+        kept = outcomes[scores >= score_threshold]
     tp, fp = int((kept == _TP).sum()), int((kept == _FP).sum())
     fn = counted - tp
     return DetectionMetrics(
@@ -138,7 +155,7 @@ def detection_metrics(
         f1=2 * tp / (2 * tp + fp + fn),
         precision=tp / (tp + fp) if tp + fp else 0.0,
         recall=tp / counted,
-        score_threshold=float(score_threshold),
+        score_threshold=tuple(map(float, score_threshold)) if per_class else float(score_threshold),
         min_area=min_area,
         images=len(images),
         ground_truth=sum(len(im.gt_class) for im in images),
@@ -160,16 +177,69 @@ def best_f1_threshold(ground_truth: Sequence[np.ndarray], detections: Sequence[n
     images = _checked(ground_truth, detections, min_area, None)
     counted = _counted(images, min_area)
     scores, outcomes, _ = _matching(images, min_area)
-    scores, outcomes = scores[outcomes != _IGNORED], outcomes[outcomes != _IGNORED]
-    if len(scores) == 0:
+    if not (outcomes != _IGNORED).any():
         raise ValueError("no detection counts (none given, or all ignored), so no threshold to choose")
+    candidates, tp, n = _cuts(scores, outcomes)
+    f1 = 2 * tp / (n + counted)  # 2TP / (2TP + FP + FN), with TP + FP = n and TP + FN = counted
+    return float(candidates[np.argmax(f1)])
+
+
+def best_f1_class_thresholds(
+    ground_truth: Sequence[np.ndarray],
+    detections: Sequence[np.ndarray],
+    num_classes: int,
+    fallback: float,
+    min_area: int = 0,
+) -> tuple[float, ...]:
+    """One score threshold per class id that together give the highest F1 over all classes (the F1
+    `detection_metrics` reports: one count of TP, FP and FN), to choose on train scenes for test ones.
+
+    F1 = 2 TP / (D + G), with D the detections kept and G the counted ground truth. For a fixed value
+    F the best cut of each class is independent: the one maximising 2 TP_c - F D_c. Dinkelbach's
+    method for a ratio: recompute F at those cuts and cut again until F stops rising; each round
+    raises F and the cuts are finite, so it ends at the highest F1 that per-class cuts reach. A class
+    keeps the highest of its best cuts (fewest detections) on ties; a class none of whose detections
+    count gets `fallback` (a class with no detection cannot be chosen for).
+    """
+    images = _checked(ground_truth, detections, min_area, None)
+    counted = _counted(images, min_area)
+    scores, outcomes, _ = _matching(images, min_area)
+    classes = np.concatenate([np.zeros(0, np.int64), *(im.det_class for im in images)])
+    if len(classes) and classes.max() >= num_classes:
+        raise ValueError(f"a detection of class {classes.max()} is outside the {num_classes} classes")
+    thresholds = np.full(num_classes, float(fallback))
+    options = {}  # class -> (its thresholds, TP and detections kept at each): "keep none" first where it can be
+    for c in np.unique(classes[outcomes != _IGNORED]):
+        mine = classes == c
+        candidates, tp, n = _cuts(scores[mine], outcomes[mine])
+        if candidates[0] < 1.0:  # none kept: a threshold just above the class's top score (scores are float32)
+            candidates = np.r_[np.nextafter(np.float32(candidates[0]), np.float32(np.inf)), candidates]
+            tp, n = np.r_[0, tp], np.r_[0, n]
+        options[int(c)] = candidates, tp, n
+    f1, cut = -1.0, {}
+    for _ in range(len(scores) + 1):  # each round raises F strictly, so this bound is never reached
+        new_cut = {c: int(np.argmax(2 * tp - f1 * n)) for c, (_, tp, n) in options.items()}
+        total_tp = sum(int(options[c][1][k]) for c, k in new_cut.items())
+        total_n = sum(int(options[c][2][k]) for c, k in new_cut.items())
+        new_f1 = 2 * total_tp / (total_n + counted)
+        if new_f1 <= f1:
+            break
+        f1, cut = new_f1, new_cut
+    for c, k in cut.items():
+        thresholds[c] = options[c][0][k]
+    return tuple(map(float, thresholds))
+
+
+def _cuts(scores: np.ndarray, outcomes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cuts of these detections by score, highest first, over the ones that count (not ignored):
+    each cut's threshold (a score: equal scores are cut together), and the TP and detections it keeps."""
+    counts = outcomes != _IGNORED
+    scores, outcomes = scores[counts], outcomes[counts]
     order = np.argsort(-scores, kind="mergesort")
     scores = scores[order]
     tp = np.cumsum(outcomes[order] == _TP)
     last_of_each_score = np.r_[scores[1:] != scores[:-1], True]
-    tp, n, candidates = tp[last_of_each_score], np.flatnonzero(last_of_each_score) + 1, scores[last_of_each_score]
-    f1 = 2 * tp / (n + counted)  # 2TP / (2TP + FP + FN), with TP + FP = n and TP + FN = counted
-    return float(candidates[np.argmax(f1)])
+    return scores[last_of_each_score], tp[last_of_each_score], np.flatnonzero(last_of_each_score) + 1
 
 
 def _checked(

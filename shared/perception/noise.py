@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ctxnav.perception.metrics import D_CLASS_ID, D_SCORE, D_X1, D_X2, D_Y1, D_Y2, match_detections
+from ctxnav.perception.metrics import D_CLASS_ID, D_X1, D_X2, D_Y1, D_Y2, above_threshold, match_detections
+from ctxnav.perception.thresholds import Threshold
 from ctxnav.storage import write_json
 from ctxnav.world.boxes import BOX_COLUMNS, CLASS_ID, INSTANCE, PIXELS, X1, X2, Y1, Y2
 from ctxnav.world.classes import CLASS_NAMES
@@ -100,12 +101,12 @@ def size_bin(boxes: np.ndarray) -> np.ndarray:
 
 
 def fit_noise_model(
-    truth: list[np.ndarray], detections: list[np.ndarray], threshold: float, frame_size: tuple[int, int]
+    truth: list[np.ndarray], detections: list[np.ndarray], threshold: Threshold, frame_size: tuple[int, int]
 ) -> NoiseModel:
-    """The detector's errors on these frames: `truth` boxes and its `detections` (scores >= `threshold`
-    count), per frame."""
+    """The detector's errors on these frames: `truth` boxes and its `detections` (scores >= `threshold`,
+    one or one per class, count), per frame."""
     c, bins = len(CLASS_NAMES), len(SIZE_EDGES) + 1
-    kept = [d[d[:, D_SCORE] >= threshold] for d in detections]
+    kept = [above_threshold(d, threshold, c) for d in detections]
     matched = match_detections(truth, kept)
     boxes, found = np.zeros((c, bins)), np.zeros((c, bins))
     offsets, false = [], []

@@ -153,6 +153,7 @@ class DetectorTrainer:
         self.rng = np.random.default_rng(config.seed)
         self.step = 0
         self.score_threshold: float | None = None  # chosen after training (best F1 on the train frames)
+        self.class_thresholds: tuple[float, ...] | None = None  # one per class, chosen so too (used when set)
         self.losses: list[dict] = []  # (step, loss parts) at each progress line: the learning curve
         # [from_step, steps] of each schedule the run followed: resuming with another `steps` recomputes the
         # cosine over the new count from the step reached (a warm restart), which the file must say
@@ -249,6 +250,7 @@ class DetectorTrainer:
             "optimizer": self.optimizer.state_dict(),
             "step": self.step,
             "score_threshold": self.score_threshold,
+            "class_thresholds": None if self.class_thresholds is None else list(self.class_thresholds),
             "rng": json.dumps(self.rng.bit_generator.state),  # plain text: no pickled objects in the file
             "torch_rng": torch.get_rng_state(),
             "losses": self.losses,
@@ -261,6 +263,8 @@ class DetectorTrainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state["step"])
         self.score_threshold = state.get("score_threshold")
+        chosen = state.get("class_thresholds")
+        self.class_thresholds = None if chosen is None else tuple(chosen)
         self.losses = list(state["losses"])
         saved = state["train"]
         self.init = saved.get("init")
