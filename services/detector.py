@@ -4,9 +4,9 @@ train: render (or load from the cache) sampled frames of the train scenes, train
 run folder (resumable: the same command continues a killed run), then choose the score thresholds
 that maximise F1 on the train frames (one for all classes, and one per class) and store them in the
 weights file, which is what `--detector learned:PATH` reads (the per-class ones). Run again on a
-finished run, it only chooses them again. eval: mAP@0.5 (per class and mean, pycocotools) and F1 at
-the detector's thresholds on a split's frames (train, or the unseen test scenes), as a table and JSON,
-with F1 at its one threshold beside.
+finished run it does nothing (on a file from before per-class thresholds, it chooses them).
+eval: mAP@0.5 (per class and mean, pycocotools) and F1 at the detector's thresholds on a split's
+frames (train, or the unseen test scenes), as a table and JSON, with F1 at its one threshold beside.
 show: per room type, frames of a split with the ground truth beside the detections (the paper's Fig. 4).
 fit-noise: a noise model of the detector from train frames (`--detector noisy:PATH` trains against it).
 """
@@ -88,6 +88,9 @@ def train(
               file=sys.stderr)  # fmt: skip
         return 130
     weights = Path(run_dir) / CHECKPOINT_FILE
+    if trainer.class_thresholds is not None:  # a file from before per-class thresholds gets them chosen now
+        print(f"{weights}: trained to step {trainer.step} and its thresholds chosen; nothing to do", file=sys.stderr)
+        return 0
     chosen = LearnedDetector(weights)
     truth, found = frame_truth(frames), frame_detections(chosen, frames, "scoring train frames")
     trainer.score_threshold = best_f1_threshold(truth, found)

@@ -318,6 +318,9 @@ def test_the_detector_commands_train_resume_score_and_draw(tmp_path):
     assert LearnedDetector(weights).threshold == tuple(state["class_thresholds"])
     assert LearnedDetector(weights, threshold=0.4).threshold == 0.4
     assert LearnedDetector(weights).single_threshold == state["score_threshold"]
+    again = ctxnav("train", *run, "--steps", "4")
+    assert again.returncode == 0 and "nothing to do" in again.stderr and "mAP@0.5" not in again.stdout
+    assert torch.load(weights, weights_only=True)["class_thresholds"] == state["class_thresholds"]
     scored = ctxnav("eval", "--weights", str(weights), "--json", str(tmp_path / "test.json"))
     assert scored.returncode == 0, scored.stderr
     result = json.loads((tmp_path / "test.json").read_text())
