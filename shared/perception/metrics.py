@@ -141,10 +141,7 @@ def detection_metrics(
     scores, outcomes, _ = _matching(images, min_area)
     if per_class:
         floors = class_thresholds(score_threshold, len(score_threshold))
-        classes = np.concatenate([np.zeros(0, np.int64), *(im.det_class for im in images)])
-        if len(classes) and classes.max() >= len(floors):
-            raise ValueError(f"a detection of class {classes.max()} has no threshold ({len(floors)} given)")
-        kept = outcomes[scores >= floors[classes]]
+        kept = outcomes[scores >= floors[_detection_classes(images, len(floors))]]
     else:
         kept = outcomes[scores >= score_threshold]
     tp, fp = int((kept == _TP).sum()), int((kept == _FP).sum())
@@ -204,9 +201,7 @@ def best_f1_class_thresholds(
     images = _checked(ground_truth, detections, min_area, None)
     counted = _counted(images, min_area)
     scores, outcomes, _ = _matching(images, min_area)
-    classes = np.concatenate([np.zeros(0, np.int64), *(im.det_class for im in images)])
-    if len(classes) and classes.max() >= num_classes:
-        raise ValueError(f"a detection of class {classes.max()} is outside the {num_classes} classes")
+    classes = _detection_classes(images, num_classes)
     thresholds = np.full(num_classes, float(fallback))
     options = {}  # class -> (its thresholds, TP and detections kept at each): "keep none" first where it can be
     for c in np.unique(classes[outcomes != _IGNORED]):
@@ -228,6 +223,14 @@ def best_f1_class_thresholds(
     for c, k in cut.items():
         thresholds[c] = options[c][0][k]
     return tuple(map(float, thresholds))
+
+
+def _detection_classes(images: list[_Image], num_classes: int) -> np.ndarray:
+    """Every detection's class id, in `_matching`'s order; ValueError for one beyond `num_classes`."""
+    classes = np.concatenate([np.zeros(0, np.int64), *(im.det_class for im in images)])
+    if len(classes) and classes.max() >= num_classes:
+        raise ValueError(f"a detection of class {classes.max()} has no threshold: beyond the {num_classes} classes")
+    return classes
 
 
 def _cuts(scores: np.ndarray, outcomes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
