@@ -25,9 +25,11 @@ from ctxnav.perception.dataset import DetectorDataConfig, SceneFrames, load_fram
 from ctxnav.perception.learned import BATCH, LearnedDetector
 from ctxnav.perception.metrics import (
     DetectionMetrics,
+    F1Score,
     best_f1_class_thresholds,
     best_f1_threshold,
     detection_metrics,
+    f1_score,
 )
 from ctxnav.perception.noise import NoiseModel, fit_noise_model
 from ctxnav.perception.thresholds import describe
@@ -96,9 +98,9 @@ def train(
     trainer.score_threshold = best_f1_threshold(truth, found)
     trainer.class_thresholds = best_f1_class_thresholds(truth, found, len(CLASS_NAMES), trainer.score_threshold)
     trainer.save()
-    single = detection_metrics(truth, found, trainer.score_threshold, class_names=CLASS_NAMES)
+    single = f1_score(truth, found, trainer.score_threshold)
     metrics = detection_metrics(truth, found, trainer.class_thresholds, class_names=CLASS_NAMES)
-    write_json(Path(run_dir) / "train-metrics.json", {**metrics.to_dict(), "single_threshold": _f1_part(single)})
+    write_json(Path(run_dir) / "train-metrics.json", {**metrics.to_dict(), "single_threshold": single.to_dict()})
     print(metrics_table(metrics, "train scenes (the frames trained on)"))
     print(f"  at the one threshold: {f1_line(single)}")
     print(f"weights, the F1-best threshold {trainer.score_threshold:.3f} and the per-class ones in {weights}")
@@ -107,7 +109,7 @@ def train(
 
 def evaluate(
     weights: str, split: str, rooms: tuple[str, ...], world: WorldConfig, count: int, min_area: int
-) -> tuple[DetectionMetrics, DetectionMetrics, dict]:
+) -> tuple[DetectionMetrics, F1Score, dict]:
     """Metrics of the detector on `count` sampled frames per scene of `split`: overall at its thresholds,
     overall at its one threshold, and both with the per-room-type figures as a JSON-ready dict."""
     setup_compute()
@@ -115,14 +117,14 @@ def evaluate(
     frames = load_frames(_scene_ids(split, rooms), world, count, EVAL_SEED)
     truth, found = frame_truth(frames), frame_detections(detector, frames, f"detecting on {split}")
     overall = detection_metrics(truth, found, detector.threshold, min_area, CLASS_NAMES)
-    single = detection_metrics(truth, found, detector.single_threshold, min_area)
+    single = f1_score(truth, found, detector.single_threshold, min_area)
     result = {
         "weights": str(weights),
         "split": split,
         "frames": len(truth),
         "score_threshold": detector.threshold,
         "overall": overall.to_dict(),
-        "single_threshold": _f1_part(single),  # F1 at the file's one threshold, for comparison
+        "single_threshold": single.to_dict(),  # F1 at the file's one threshold, for comparison
         "rooms": {},
     }
     scene_of_frame = _frame_scenes(frames)
@@ -161,15 +163,9 @@ def metrics_table(metrics: DetectionMetrics, title: str) -> str:
     )
 
 
-def f1_line(m: DetectionMetrics) -> str:
+def f1_line(m: DetectionMetrics | F1Score) -> str:
     at = describe(m.score_threshold)
     return f"F1 {m.f1:.3f} (precision {m.precision:.3f}, recall {m.recall:.3f}) at score >= {at}"
-
-
-def _f1_part(m: DetectionMetrics) -> dict:
-    """The threshold-dependent figures of `m` (mAP does not depend on it)."""
-    keys = ("f1", "precision", "recall", "score_threshold", "true_positives", "false_positives", "false_negatives")
-    return {k: getattr(m, k) for k in keys}
 
 
 def _draw(image: np.ndarray, boxes: np.ndarray, colour: tuple[int, int, int], scores: np.ndarray | None) -> np.ndarray:

@@ -20,6 +20,7 @@ from ctxnav.perception.metrics import (
     detection_metrics,
     detections_from_boxes,
     empty_detections,
+    f1_score,
 )
 from ctxnav.perception.thresholds import class_thresholds
 from ctxnav.world.boxes import boxes_from_segmentation, empty_boxes
@@ -140,12 +141,34 @@ def test_per_class_thresholds_reach_the_best_f1_of_every_combination():
         chosen = best_f1_class_thresholds(truth, found, num_classes=3, fallback=0.5)
         scores = [sorted({float(np.float32(r[5])) for f in found for r in f if r[0] == c}) for c in range(3)]
         options = [[*s, 1.0] for s in scores]  # each class: a cut at any of its scores, or none kept
-        best = max(detection_metrics(truth, found, combo).f1 for combo in itertools.product(*options))
+        best = max(f1_score(truth, found, combo).f1 for combo in itertools.product(*options))
         assert detection_metrics(truth, found, chosen).f1 == pytest.approx(best), trial
         assert (
             detection_metrics(truth, found, chosen).f1
             >= detection_metrics(truth, found, best_f1_threshold(truth, found)).f1
         )
+
+
+def test_f1_alone_counts_exactly_as_the_full_metrics():
+    """`f1_score` (no COCOeval pass) against `detection_metrics`' threshold figures, one and per-class
+    thresholds, with and without ignored small boxes."""
+    fields = ("f1", "precision", "recall", "score_threshold", "true_positives", "false_positives", "false_negatives")
+    cases = [
+        (HAND_GT, HAND_DET, 0.75, 0),
+        (HAND_GT, HAND_DET, 0.6, 0),
+        (SPLIT_GT, SPLIT_DET, (0.85, 0.15, 0.5), 0),
+        (SPLIT_GT, SPLIT_DET, 0.2, 0),
+        ([gt((1, 0, 0, 20, 20), (1, 50, 50, 52, 52))], [det((1, 0, 0, 20, 20, 0.9), (1, 80, 80, 82, 82, 0.8))], 0.5, 5),
+    ]
+    for truth, found, threshold, min_area in cases:
+        full = detection_metrics(truth, found, threshold, min_area)
+        alone = f1_score(truth, found, threshold, min_area)
+        assert alone.to_dict() == {k: getattr(full, k) for k in fields}, (threshold, min_area)
+    assert f1_score(SPLIT_GT, SPLIT_DET, (0.85, 0.15, 0.5)).f1 == 1.0  # 0.9 in float32 is below 0.9
+    with pytest.raises(ValueError, match="has no threshold"):
+        f1_score(SPLIT_GT, SPLIT_DET, (0.5,))
+    with pytest.raises(ValueError, match="NaN"):
+        f1_score(SPLIT_GT, SPLIT_DET, float("nan"))
 
 
 def test_a_per_class_threshold_is_checked():

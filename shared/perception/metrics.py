@@ -70,6 +70,23 @@ def above_threshold(detections: np.ndarray, threshold: Threshold, num_classes: i
 
 
 @dataclass(frozen=True)
+class F1Score:
+    """F1 / precision / recall at `score_threshold`, and the counts they come from: the figures of
+    `DetectionMetrics` that depend on the threshold (mAP does not). Precision is 0 when none counts."""
+
+    f1: float
+    precision: float
+    recall: float
+    score_threshold: float | tuple[float, ...]  # one for all classes, or one per class id
+    true_positives: int
+    false_positives: int
+    false_negatives: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
 class DetectionMetrics:
     """mAP@0.5 over the classes present, and F1 / precision / recall at `score_threshold`.
 
@@ -128,9 +145,7 @@ def detection_metrics(
     `to_dict` and bounds the class ids. Raises ValueError on malformed input, and when no ground-truth
     box is counted at all: then neither AP nor recall has a meaning.
     """
-    per_class = not np.isscalar(score_threshold)
-    if not per_class and math.isnan(score_threshold):
-        raise ValueError("score_threshold is NaN")
+    _check_threshold(score_threshold)
     images = _checked(ground_truth, detections, min_area, class_names)
     counted = _counted(images, min_area)
     evaluation = _coco_evaluation(images, min_area)
@@ -138,6 +153,37 @@ def detection_metrics(
     ap50 = {
         int(c): float(precision[:, k].mean()) for k, c in enumerate(evaluation.params.catIds) if precision[0, k] >= 0
     }
+    f1 = _f1_score(images, counted, score_threshold, min_area)
+    return DetectionMetrics(
+        map50=float(np.mean(list(ap50.values()))),
+        ap50=ap50,
+        min_area=min_area,
+        images=len(images),
+        ground_truth=sum(len(im.gt_class) for im in images),
+        ignored=sum(int(im.gt_ignored.sum()) for im in images),
+        detections=sum(len(im.det_class) for im in images),
+        class_names=None if class_names is None else tuple(class_names),
+        **asdict(f1),
+    )
+
+
+def f1_score(
+    ground_truth: Sequence[np.ndarray], detections: Sequence[np.ndarray], score_threshold: Threshold, min_area: int = 0
+) -> F1Score:
+    """F1 / precision / recall at `score_threshold` alone, exactly as `detection_metrics` counts them,
+    without its COCOeval pass for the mAP (which does not depend on the threshold): to compare thresholds."""
+    _check_threshold(score_threshold)
+    images = _checked(ground_truth, detections, min_area, None)
+    return _f1_score(images, _counted(images, min_area), score_threshold, min_area)
+
+
+def _check_threshold(score_threshold: Threshold) -> None:
+    if np.isscalar(score_threshold) and math.isnan(score_threshold):
+        raise ValueError("score_threshold is NaN")
+
+
+def _f1_score(images: list[_Image], counted: int, score_threshold: Threshold, min_area: int) -> F1Score:
+    per_class = not np.isscalar(score_threshold)
     scores, outcomes, _ = _matching(images, min_area)
     if per_class:
         floors = class_thresholds(score_threshold, len(score_threshold))
@@ -146,22 +192,14 @@ def detection_metrics(
         kept = outcomes[scores >= score_threshold]
     tp, fp = int((kept == _TP).sum()), int((kept == _FP).sum())
     fn = counted - tp
-    return DetectionMetrics(
-        map50=float(np.mean(list(ap50.values()))),
-        ap50=ap50,
+    return F1Score(
         f1=2 * tp / (2 * tp + fp + fn),
         precision=tp / (tp + fp) if tp + fp else 0.0,
         recall=tp / counted,
         score_threshold=tuple(map(float, score_threshold)) if per_class else float(score_threshold),
-        min_area=min_area,
-        images=len(images),
-        ground_truth=sum(len(im.gt_class) for im in images),
-        ignored=sum(int(im.gt_ignored.sum()) for im in images),
-        detections=len(scores),
         true_positives=tp,
         false_positives=fp,
         false_negatives=fn,
-        class_names=None if class_names is None else tuple(class_names),
     )
 
 
