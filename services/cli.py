@@ -418,6 +418,7 @@ def cmd_detector(args: argparse.Namespace) -> int:
         )
         print(detector.metrics_table(overall, f"{args.split} scenes"))
         print(f"  at the one threshold: {detector.f1_line(single)}")
+        print(detector.size_table(result["by_size"]))
         for room, figures in result["rooms"].items():
             print(f"  {room}: mAP@0.5 {100 * figures['map50']:.2f}, F1 {figures['f1']:.3f}")
         if args.json:

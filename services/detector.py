@@ -28,6 +28,7 @@ from ctxnav.perception.metrics import (
     F1Score,
     best_f1_class_thresholds,
     best_f1_threshold,
+    by_size,
     detection_metrics,
     f1_score,
 )
@@ -125,6 +126,7 @@ def evaluate(
         "score_threshold": detector.threshold,
         "overall": overall.to_dict(),
         "single_threshold": single.to_dict(),  # F1 at the file's one threshold, for comparison
+        "by_size": by_size(truth, found, detector.threshold, len(CLASS_NAMES)),  # every box counted
         "rooms": {},
     }
     scene_of_frame = _frame_scenes(frames)
@@ -161,6 +163,15 @@ def metrics_table(metrics: DetectionMetrics, title: str) -> str:
         f"{title}: {m.images} frames, {m.ground_truth} boxes ({m.ignored} ignored), {m.detections} detections\n"
         f"  mAP@0.5 {100 * m.map50:.2f}   {f1_line(m)}"
     )
+
+
+def size_table(rows: list[dict]) -> str:
+    """`by_size`'s rows as text: recall of the boxes and precision of the detections, per box size."""
+    lines = ["  by box size (every box counted): size, boxes, recall | detections, precision"]
+    for r in rows:
+        found = f"{r['ground_truth']:7d} {r['recall']:6.3f}"
+        lines.append(f"    {r['size']:>11} {found} | {r['detections']:7d} {r['precision']:6.3f}")
+    return "\n".join(lines)
 
 
 def f1_line(m: DetectionMetrics | F1Score) -> str:

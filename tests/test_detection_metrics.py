@@ -17,6 +17,7 @@ from ctxnav.perception.metrics import (
     above_threshold,
     best_f1_class_thresholds,
     best_f1_threshold,
+    by_size,
     detection_metrics,
     detections_from_boxes,
     empty_detections,
@@ -169,6 +170,20 @@ def test_f1_alone_counts_exactly_as_the_full_metrics():
         f1_score(SPLIT_GT, SPLIT_DET, (0.5,))
     with pytest.raises(ValueError, match="NaN"):
         f1_score(SPLIT_GT, SPLIT_DET, float("nan"))
+
+
+def test_recall_and_precision_by_box_size_by_hand():
+    # ground truth: a 4x4 box (bin <8x8), a 20x20 (16x16-32x32) and a 100x100 of class 1 (>=64x64);
+    # kept at 0.5: hits on the 20x20 and the 100x100, a false 3x3; the 4x4's hit scores 0.1 (cut)
+    truth = [gt((0, 0, 0, 4, 4), (0, 20, 0, 40, 20), (1, 100, 100, 200, 200))]
+    found = [det((0, 20, 0, 40, 20, 0.9), (1, 100, 100, 200, 200, 0.8), (0, 50, 50, 53, 53, 0.7), (0, 0, 0, 4, 4, 0.1))]
+    rows = by_size(truth, found, 0.5, num_classes=2)
+    assert [r["size"] for r in rows] == ["<8x8", "8x8-16x16", "16x16-32x32", "32x32-64x64", ">=64x64"]
+    table = [(r["ground_truth"], r["found"], r["detections"], r["true_positives"]) for r in rows]
+    assert table == [(1, 0, 1, 0), (0, 0, 0, 0), (1, 1, 1, 1), (0, 0, 0, 0), (1, 1, 1, 1)]
+    assert [r["recall"] for r in rows] == [0, 0, 1, 0, 1] and [r["precision"] for r in rows] == [0, 0, 1, 0, 1]
+    assert sum(r["found"] for r in rows) == f1_score(truth, found, 0.5).true_positives
+    assert by_size(truth, found, (0.05, 0.5), num_classes=2)[0]["found"] == 1  # class 0 cut at 0.05 keeps it
 
 
 def test_a_per_class_threshold_is_checked():

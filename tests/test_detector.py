@@ -328,6 +328,9 @@ def test_the_detector_commands_train_resume_score_and_draw(tmp_path):
     assert result["score_threshold"] == state["class_thresholds"] and "at the one threshold: F1" in scored.stdout
     assert result["single_threshold"]["score_threshold"] == state["score_threshold"]
     assert set(result["rooms"]) == {"bathroom"} and "bathroom: mAP@0.5" in scored.stdout
+    sizes = result["by_size"]  # every box counted in one of the bins, as F1 counts them
+    assert sum(r["ground_truth"] for r in sizes) == result["overall"]["ground_truth"]
+    assert sum(r["found"] for r in sizes) == result["overall"]["true_positives"] and "by box size" in scored.stdout
     drawn = ctxnav("show", "--weights", str(weights), "--frames", "2", "--out-dir", str(tmp_path))
     assert drawn.returncode == 0, drawn.stderr
     assert cv2.imread(str(tmp_path / "detector-bathroom.png")).shape == (240, 320, 3)

@@ -8,7 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ctxnav.perception.noise import PRIOR_WEIGHT, SIZE_EDGES, NoiseModel, NoisyDetector, fit_noise_model, size_bin
+from ctxnav.perception.metrics import SIZE_EDGES, size_bin
+from ctxnav.perception.noise import PRIOR_WEIGHT, NoiseModel, NoisyDetector, fit_noise_model
 from ctxnav.world.boxes import CLASS_ID, INSTANCE, X1, X2, Y1, Y2
 from ctxnav.world.classes import CLASS_NAMES
 from ctxnav.world.scene import Scene

@@ -48,6 +48,7 @@ D_CLASS_ID, D_X1, D_Y1, D_X2, D_Y2, D_SCORE = range(len(DETECTION_COLUMNS))
 IOU_THRESHOLD = 0.5
 
 _TP, _FP, _IGNORED = 1, 0, -1  # a detection's outcome in the matching
+SIZE_EDGES = (64, 256, 1024, 4096)  # box-area bin edges in pixels: <8x8, <16x16, <32x32, <64x64, larger
 
 
 def empty_detections() -> np.ndarray:
@@ -437,6 +438,48 @@ def _matching(images: list[_Image], min_area: int) -> tuple[np.ndarray, np.ndarr
         np.concatenate([np.zeros(0, dtype=np.int8), *outcomes]),
         matched,
     )
+
+
+def size_bin(boxes: np.ndarray, columns: tuple[int, int, int, int] = (X1, Y1, X2, Y2)) -> np.ndarray:
+    """The `SIZE_EDGES` bin of each box row by its area; `columns` are where its x1, y1, x2, y2 are
+    (ground-truth rows by default; `D_X1, D_Y1, D_X2, D_Y2` for detections)."""
+    x1, y1, x2, y2 = columns
+    return np.searchsorted(SIZE_EDGES, (boxes[:, x2] - boxes[:, x1]) * (boxes[:, y2] - boxes[:, y1]), side="right")
+
+
+def size_bin_names() -> list[str]:
+    sides = [f"{math.isqrt(a)}x{math.isqrt(a)}" for a in SIZE_EDGES]
+    return [f"<{sides[0]}", *(f"{a}-{b}" for a, b in zip(sides, sides[1:])), f">={sides[-1]}"]
+
+
+def by_size(
+    ground_truth: Sequence[np.ndarray], detections: Sequence[np.ndarray], score_threshold: Threshold, num_classes: int
+) -> list[dict]:
+    """Recall per size bin of the ground-truth boxes and precision per size bin of the detections kept
+    at `score_threshold`, matched as F1 counts them (every box counted): where a detector's F1 is lost."""
+    kept = [above_threshold(d, score_threshold, num_classes) for d in detections]
+    bins = len(SIZE_EDGES) + 1
+    boxes, found, detected, hits = (np.zeros(bins, np.int64) for _ in range(4))
+    for gt, det, took in zip(ground_truth, kept, match_detections(ground_truth, kept)):
+        hit = np.zeros(len(gt), dtype=bool)
+        hit[took[took >= 0]] = True
+        boxes += np.bincount(size_bin(gt), minlength=bins)
+        found += np.bincount(size_bin(gt)[hit], minlength=bins)
+        det_bin = size_bin(det, (D_X1, D_Y1, D_X2, D_Y2))
+        detected += np.bincount(det_bin, minlength=bins)
+        hits += np.bincount(det_bin[took >= 0], minlength=bins)
+    return [
+        {
+            "size": name,
+            "ground_truth": int(boxes[k]),
+            "found": int(found[k]),
+            "recall": float(found[k] / boxes[k]) if boxes[k] else 0.0,
+            "detections": int(detected[k]),
+            "true_positives": int(hits[k]),
+            "precision": float(hits[k] / detected[k]) if detected[k] else 0.0,
+        }
+        for k, name in enumerate(size_bin_names())
+    ]
 
 
 def match_detections(ground_truth: Sequence[np.ndarray], detections: Sequence[np.ndarray]) -> list[np.ndarray]:

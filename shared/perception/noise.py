@@ -26,14 +26,23 @@ from pathlib import Path
 
 import numpy as np
 
-from ctxnav.perception.metrics import D_CLASS_ID, D_X1, D_X2, D_Y1, D_Y2, above_threshold, match_detections
+from ctxnav.perception.metrics import (
+    D_CLASS_ID,
+    D_X1,
+    D_X2,
+    D_Y1,
+    D_Y2,
+    SIZE_EDGES,
+    above_threshold,
+    match_detections,
+    size_bin,
+)
 from ctxnav.perception.thresholds import Threshold
 from ctxnav.storage import write_json
 from ctxnav.world.boxes import BOX_COLUMNS, CLASS_ID, INSTANCE, PIXELS, X1, X2, Y1, Y2
 from ctxnav.world.classes import CLASS_NAMES
 from ctxnav.world.scene import Scene
 
-SIZE_EDGES = (64, 256, 1024, 4096)  # box-area bin edges in pixels: <8x8, <16x16, <32x32, <64x64, larger
 PRIOR_WEIGHT = 5.0  # boxes' worth of the bin-wide miss rate mixed into each class's own
 FORMAT = "ctxnav-detector-noise"
 FORMAT_VERSION = 1
@@ -92,12 +101,6 @@ class NoiseModel:
         except (OSError, ValueError) as e:
             raise ValueError(f"{path} cannot be read as a noise model: {e}") from e
         return cls.from_dict(data, str(path))
-
-
-def size_bin(boxes: np.ndarray) -> np.ndarray:
-    """The size bin of each box row (`BOX_COLUMNS`), by box area."""
-    area = (boxes[:, X2] - boxes[:, X1]) * (boxes[:, Y2] - boxes[:, Y1])
-    return np.searchsorted(SIZE_EDGES, area, side="right")
 
 
 def fit_noise_model(
