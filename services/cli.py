@@ -394,6 +394,7 @@ DETECTOR_TRAIN_FLAGS = (
     Flag("--head-width", "detector.head_width"),
     Flag("--output-stride", "detector.output_stride"),
     Flag("--init-from", "init_from"),
+    Flag("--nms-iou", "nms_iou"),
 )
 
 

@@ -91,9 +91,12 @@ def train(
               file=sys.stderr)  # fmt: skip
         return 130
     weights = Path(run_dir) / CHECKPOINT_FILE
-    if trainer.class_thresholds is not None:  # a file from before per-class thresholds gets them chosen now
+    # a file from before per-class thresholds, or before NMS, gets them chosen now
+    if trainer.class_thresholds is not None and trainer.nms_iou is not None:
         print(f"{weights}: trained to step {trainer.step} and its thresholds chosen; nothing to do", file=sys.stderr)
         return 0
+    trainer.nms_iou = config.nms_iou  # the thresholds are chosen on the detections after NMS
+    trainer.save()
     chosen = LearnedDetector(weights)
     truth, found = frame_truth(frames), frame_detections(chosen, frames, "scoring train frames")
     trainer.score_threshold = best_f1_threshold(truth, found)

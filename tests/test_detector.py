@@ -17,6 +17,7 @@ from ctxnav.perception.centernet import (
     decode,
     detection_loss,
     make_targets,
+    nms,
     preprocess,
 )
 from ctxnav.perception.dataset import DetectorDataConfig, render_frames, scene_frames, split_scene_ids
@@ -246,6 +247,23 @@ def test_decoding_keeps_exactly_the_max_pooled_peaks(stride):
         decode(outputs, config, per_class[:-1])
 
 
+def test_nms_drops_a_class_s_overlapping_lower_peaks_only():
+    d = np.array(
+        [
+            [1, 0, 0, 10, 10, 0.9],
+            [1, 1, 0, 11, 10, 0.8],  # IoU 9/11 with the first, same class: dropped at 0.3
+            [2, 1, 0, 11, 10, 0.7],  # the same box, another class: kept
+            [1, 6, 0, 16, 10, 0.6],  # IoU 1/4 with the first; 1/3 with the second, which suppresses nothing
+            [1, 20, 0, 30, 10, 0.5],  # no overlap: kept
+        ],
+        np.float32,
+    )
+    assert nms(d, 0.3)[:, 5].tolist() == pytest.approx([0.9, 0.7, 0.6, 0.5])
+    assert nms(d, 0.2)[:, 5].tolist() == pytest.approx([0.9, 0.7, 0.5])
+    assert nms(d, 0.0) is d and len(nms(d[:1], 0.3)) == 1
+    assert nms(d[::-1], 0.2)[:, 5].tolist() == pytest.approx([0.9, 0.7, 0.5])  # best first, whatever the order
+
+
 def test_detections_become_box_rows_the_grid_reads():
     rows = detections_to_boxes(np.array([[3, 10.2, 5.0, 30.7, 25.5, 0.4], [7, 0, 0, 0.2, 0.2, 0.9]], np.float32))
     assert rows[:, CLASS_ID].tolist() == [7, 3]  # best score first
@@ -318,6 +336,7 @@ def test_the_detector_commands_train_resume_score_and_draw(tmp_path):
     assert LearnedDetector(weights).threshold == tuple(state["class_thresholds"])
     assert LearnedDetector(weights, threshold=0.4).threshold == 0.4
     assert LearnedDetector(weights).single_threshold == state["score_threshold"]
+    assert state["nms_iou"] == DetectorTrainConfig().nms_iou and LearnedDetector(weights).key()["nms_iou"] == 0.3
     again = ctxnav("train", *run, "--steps", "4")
     assert again.returncode == 0 and "nothing to do" in again.stderr and "mAP@0.5" not in again.stdout
     assert torch.load(weights, weights_only=True)["class_thresholds"] == state["class_thresholds"]

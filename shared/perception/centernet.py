@@ -3,7 +3,8 @@
 Why this design (docs/detector.md has the measurements): the paper's YOLOv3 needs ImageNet weights
 and a GPU; we train on two CPU cores with nothing downloaded, and the detector must label a 400x300
 frame in at most 15 ms on one core, so that a kitchen's states take seconds. CenterNet needs no
-anchors and no NMS (a 3x3 max-pool picks the peaks), which keeps the code and its decoding short.
+anchors (a 3x3 max-pool picks the peaks), which keeps the code and its decoding short; a per-class NMS
+after it (`nms`) drops the extra peaks a large object can leave.
 Objects here are flat-shaded shapes whose classes differ by shape, size and colour, so a narrow
 plain-convolution backbone is enough; an FPN-style top-down path brings the coarse stages' context
 (a sink against a counter) to the output stride.
@@ -272,11 +273,14 @@ def detection_loss(outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], tar
 
 # -- decoding --------------------------------------------------------------------------------------
 def decode(
-    outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], config: DetectorConfig, threshold: Threshold
+    outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    config: DetectorConfig,
+    threshold: Threshold,
+    nms_iou: float = 0.0,
 ) -> list[np.ndarray]:
     """Each frame's detections (`ctxnav.perception.metrics.DETECTION_COLUMNS`: class, x1, y1, x2, y2,
     score) in frame pixels, score >= `threshold` (one, or one per class), at most `max_detections`,
-    best first."""
+    best first, then per-class NMS at `nms_iou` (0: none)."""
     heat_logits, size_map, offset_map = outputs
     heat = torch.sigmoid(heat_logits.float()).contiguous()
     n, c, h, w = heat.shape
@@ -308,5 +312,26 @@ def decode(
         half_h = (size[1] * sy / 2).clamp(min=0.5)
         box = [cls.float(), (x - half_w).clamp(min=0), (y - half_h).clamp(min=0)]
         box += [(x + half_w).clamp(max=config.frame_width), (y + half_h).clamp(max=config.frame_height), scores]
-        frames.append(torch.stack(box, dim=-1).numpy().astype(np.float32))
+        frames.append(nms(torch.stack(box, dim=-1).numpy().astype(np.float32), nms_iou))
     return frames
+
+
+def nms(detections: np.ndarray, iou: float) -> np.ndarray:
+    """Greedy per-class non-maximum suppression of (K, 6) detections, best first: a detection that
+    overlaps a higher-scoring one of its class by more than `iou` is dropped (0: keep all). Why: the
+    3x3 peak test keeps neighbouring peaks of one large object, each but one a false positive (per-class
+    NMS at 0.3 raised test F1 by 0.019, docs/detector.md)."""
+    if iou <= 0 or len(detections) < 2:
+        return detections
+    d = detections[np.argsort(-detections[:, 5], kind="stable")]
+    x1, y1, x2, y2 = d[:, 1], d[:, 2], d[:, 3], d[:, 4]
+    area = (x2 - x1) * (y2 - y1)
+    keep = np.ones(len(d), dtype=bool)
+    for k in range(len(d)):
+        if keep[k]:
+            later = np.flatnonzero(keep & (d[:, 0] == d[k, 0]) & (np.arange(len(d)) > k))
+            w = np.clip(np.minimum(x2[k], x2[later]) - np.maximum(x1[k], x1[later]), 0, None)
+            h = np.clip(np.minimum(y2[k], y2[later]) - np.maximum(y1[k], y1[later]), 0, None)
+            overlap = w * h / (area[k] + area[later] - w * h)
+            keep[later[overlap > iou]] = False
+    return d[keep]

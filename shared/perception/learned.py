@@ -81,15 +81,17 @@ class LearnedDetector:
             if np.isscalar(threshold)
             else tuple(map(float, class_thresholds(threshold, self.config.num_classes)))
         )
+        self.nms_iou = float(state.get("nms_iou") or 0.0)  # files from before 2026-12-25's NMS decode without it
         self.digest = hashlib.sha256(self.path.read_bytes()).hexdigest()[:16]
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.show_progress = show_progress  # a line per scene labelled (off in `precompute_detections`' workers)
         self._scenes: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # scene name -> (boxes, offsets)
 
     def key(self) -> dict:
-        """What decides a scene's detections besides the scene: the weights and the threshold."""
+        """What decides a scene's detections besides the scene: the weights, the threshold and the NMS."""
         threshold = self.threshold if isinstance(self.threshold, float) else list(self.threshold)  # as JSON reads it
-        return {"detector": self.digest, "threshold": threshold}
+        key = {"detector": self.digest, "threshold": threshold}
+        return {**key, "nms_iou": self.nms_iou} if self.nms_iou else key  # without NMS, the keys cached before it
 
     def detect(self, scene: Scene, state: int) -> np.ndarray:
         boxes, offsets = self._scene_detections(scene)
@@ -106,7 +108,7 @@ class LearnedDetector:
             )
         with torch.inference_mode():
             outputs = self.model(preprocess(rgb, self.config))
-        return decode(outputs, self.config, self.threshold if threshold is None else threshold)
+        return decode(outputs, self.config, self.threshold if threshold is None else threshold, self.nms_iou)
 
     def frames(self, rgb: np.ndarray) -> list[np.ndarray]:
         """(N, H, W, 3) uint8 frames -> each frame's box rows, as `detect` gives them."""

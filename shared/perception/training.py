@@ -61,6 +61,9 @@ class DetectorTrainConfig:
     min_pixels: int = 16  # ground-truth boxes with fewer visible pixels are not targets (a few pixels of
     # an object behind another cannot be recognised, and the paper's grid cell is 25x19 pixels)
     checkpoint_seconds: float = 60.0  # a killed run loses at most this much training
+    # Per-class NMS of the decoded peaks at this IoU (0: none), chosen with the score thresholds after
+    # training and stored beside them: +0.019 test F1 on the 20,000-step file (docs/detector.md)
+    nms_iou: float = 0.3
     # Convolutions in bfloat16 (weights, optimiser and loss stay float32): 1.7-2x faster per frame where
     # the CPU has AMX or AVX-512 BF16 (measured: docs/detector.md); "auto" uses it only there.
     precision: str = "auto"  # "auto", "bfloat16" or "float32"
@@ -78,6 +81,8 @@ class DetectorTrainConfig:
             raise ValueError("detector_train.learning_rate must be > 0, warmup_steps and weight_decay >= 0")
         if self.precision not in ("auto", "bfloat16", "float32"):
             raise ValueError(f"detector_train.precision must be auto, bfloat16 or float32, got {self.precision!r}")
+        if not 0 <= self.nms_iou < 1:
+            raise ValueError(f"detector_train.nms_iou must be in [0, 1) (0: no NMS), got {self.nms_iou}")
 
     @property
     def bfloat16(self) -> bool:
@@ -154,6 +159,7 @@ class DetectorTrainer:
         self.step = 0
         self.score_threshold: float | None = None  # chosen after training (best F1 on the train frames)
         self.class_thresholds: tuple[float, ...] | None = None  # one per class, chosen so too (used when set)
+        self.nms_iou: float | None = None  # the decoding's NMS, set with the thresholds (None: a file from before it)
         self.losses: list[dict] = []  # (step, loss parts) at each progress line: the learning curve
         # [from_step, steps] of each schedule the run followed: resuming with another `steps` recomputes the
         # cosine over the new count from the step reached (a warm restart), which the file must say
@@ -251,6 +257,7 @@ class DetectorTrainer:
             "step": self.step,
             "score_threshold": self.score_threshold,
             "class_thresholds": None if self.class_thresholds is None else list(self.class_thresholds),
+            "nms_iou": self.nms_iou,
             "rng": json.dumps(self.rng.bit_generator.state),  # plain text: no pickled objects in the file
             "torch_rng": torch.get_rng_state(),
             "losses": self.losses,
@@ -265,6 +272,7 @@ class DetectorTrainer:
         self.score_threshold = state.get("score_threshold")
         chosen = state.get("class_thresholds")
         self.class_thresholds = None if chosen is None else tuple(chosen)
+        self.nms_iou = state.get("nms_iou")
         self.losses = list(state["losses"])
         saved = state["train"]
         self.init = saved.get("init")

@@ -20,17 +20,11 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from pycocotools import mask as mask_utils
 
+from ctxnav.perception.centernet import nms
 from ctxnav.perception.dataset import load_frames
 from ctxnav.perception.learned import BATCH, LearnedDetector
 from ctxnav.perception.metrics import (
-    D_CLASS_ID,
-    D_SCORE,
-    D_X1,
-    D_X2,
-    D_Y1,
-    D_Y2,
     best_f1_class_thresholds,
     best_f1_threshold,
     by_size,
@@ -41,26 +35,6 @@ from ctxnav.service import setup_compute
 from ctxnav.services.detector import EVAL_SEED, _scene_ids, frame_detections, frame_truth
 from ctxnav.world.classes import CLASS_NAMES, ROOM_TYPES
 from ctxnav.world.scene import WorldConfig
-
-
-def nms(detections: np.ndarray, iou: float) -> np.ndarray:
-    """Greedy per-class non-maximum suppression: a detection overlapping a higher-scoring one of its
-    class by more than `iou` is dropped (0: keep all)."""
-    if iou <= 0 or len(detections) < 2:
-        return detections
-    d = detections[np.argsort(-detections[:, D_SCORE], kind="stable")]
-    xywh = np.stack([d[:, D_X1], d[:, D_Y1], d[:, D_X2] - d[:, D_X1], d[:, D_Y2] - d[:, D_Y1]], 1).astype(np.float64)
-    keep = np.ones(len(d), dtype=bool)
-    for c in np.unique(d[:, D_CLASS_ID]):
-        rows = np.flatnonzero(d[:, D_CLASS_ID] == c)
-        if len(rows) < 2:
-            continue
-        overlap = mask_utils.iou(xywh[rows], xywh[rows], np.zeros(len(rows), dtype=np.uint8))
-        for a in range(len(rows)):
-            if keep[rows[a]]:
-                later = np.arange(len(rows)) > a
-                keep[rows[later & (overlap[a] > iou)]] = False
-    return d[keep]
 
 
 def frame_ms(detector: LearnedDetector, image: np.ndarray, repeats: int) -> float:
@@ -88,6 +62,7 @@ def main() -> int:
     setup_compute()  # one torch thread, as the detector's 15 ms goal is for one core
     world = WorldConfig()
     detector = LearnedDetector(args.weights)
+    detector.nms_iou = 0.0  # the file's own NMS off: each variant applies its own
     rooms = tuple(args.rooms) if args.rooms else ROOM_TYPES
     train = load_frames(_scene_ids("train", rooms), world, args.frames_per_scene, EVAL_SEED)
     test = load_frames(_scene_ids("test", rooms), world, args.frames_per_scene, EVAL_SEED)
