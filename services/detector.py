@@ -95,12 +95,12 @@ def train(
     if trainer.class_thresholds is not None and trainer.nms_iou is not None:
         print(f"{weights}: trained to step {trainer.step} and its thresholds chosen; nothing to do", file=sys.stderr)
         return 0
-    trainer.nms_iou = config.nms_iou  # the thresholds are chosen on the detections after NMS
-    trainer.save()
     chosen = LearnedDetector(weights)
+    chosen.nms_iou = config.nms_iou  # the thresholds are chosen on the detections after NMS
     truth, found = frame_truth(frames), frame_detections(chosen, frames, "scoring train frames")
     trainer.score_threshold = best_f1_threshold(truth, found)
     trainer.class_thresholds = best_f1_class_thresholds(truth, found, len(CLASS_NAMES), trainer.score_threshold)
+    trainer.nms_iou = config.nms_iou  # saved with the thresholds in one write: a kill before it chooses all again
     trainer.save()
     single = f1_score(truth, found, trainer.score_threshold)
     metrics = detection_metrics(truth, found, trainer.class_thresholds, class_names=CLASS_NAMES)

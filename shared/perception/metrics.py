@@ -463,8 +463,9 @@ def by_size(
     for gt, det, took in zip(ground_truth, kept, match_detections(ground_truth, kept)):
         hit = np.zeros(len(gt), dtype=bool)
         hit[took[took >= 0]] = True
-        boxes += np.bincount(size_bin(gt), minlength=bins)
-        found += np.bincount(size_bin(gt)[hit], minlength=bins)
+        gt_bin = size_bin(gt)
+        boxes += np.bincount(gt_bin, minlength=bins)
+        found += np.bincount(gt_bin[hit], minlength=bins)
         det_bin = size_bin(det, (D_X1, D_Y1, D_X2, D_Y2))
         detected += np.bincount(det_bin, minlength=bins)
         hits += np.bincount(det_bin[took >= 0], minlength=bins)
