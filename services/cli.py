@@ -224,6 +224,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     options = {"model": args.model} if args.suite in ("throughput", "soak") else {}
     if args.suite == "throughput":
         options["products"] = args.products
+    if args.suite == "detector":
+        options["weights"] = args.weights
     if args.suite == "soak":
         options["config"] = config_from_flags(soak.SoakConfig, args)
     result = suite.run(quick=args.quick, **options)
@@ -508,6 +510,11 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
         "--products",
         default="float32",
         help="throughput: the learner's operand dtype for its largest products, float32 or bfloat16 (learner.products)",
+    )
+    p.add_argument(
+        "--weights",
+        help="detector: also time this trained file as labelling runs it (its thresholds and NMS), with and"
+        " without its NMS",
     )
     p.add_argument("--json", help="write the results as JSON here")
     from ctxnav.services.soak import SoakConfig

@@ -264,6 +264,25 @@ def test_nms_drops_a_class_s_overlapping_lower_peaks_only():
     assert nms(d[::-1], 0.2)[:, 5].tolist() == pytest.approx([0.9, 0.7, 0.5])  # best first, whatever the order
 
 
+def test_the_bench_times_a_trained_file_as_labelling_runs_it(frames, tmp_path):
+    from ctxnav.benchmarks.detector import bench_trained, run
+
+    trainer = DetectorTrainer(tiny_training(steps=2), [frames], tmp_path / "run")
+    trainer.train()
+    trainer.score_threshold, trainer.nms_iou = 0.05, 0.3  # as `detector train` stores them after training
+    weights = trainer.save()
+    rgb = np.stack([frames.image(i) for i in range(8)])
+    row = bench_trained(rgb, str(weights))
+    detector = LearnedDetector(weights, show_progress=False)
+    assert row["nms_iou"] == detector.nms_iou == 0.3 and detector.threshold == 0.05
+    assert row["detections_a_frame"] == sum(len(d) for d in detector.detections(rgb)) / 8
+    folded = CenterNet(TINY).fold_batchnorm()  # as the file loads for inference
+    assert row["input"] == list(TINY.input_size) and row["parameters"] == sum(p.numel() for p in folded.parameters())
+    assert min(row["ms_batch1"], row["ms_batch8"], row["ms_batch8_without_nms"]) > 0
+    with pytest.raises(ValueError, match="drop --quick"):
+        run(quick=True, weights=str(weights))
+
+
 def test_detections_become_box_rows_the_grid_reads():
     rows = detections_to_boxes(np.array([[3, 10.2, 5.0, 30.7, 25.5, 0.4], [7, 0, 0, 0.2, 0.2, 0.9]], np.float32))
     assert rows[:, CLASS_ID].tolist() == [7, 3]  # best score first

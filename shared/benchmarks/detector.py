@@ -1,9 +1,12 @@
 """`ctxnav bench detector`: the learned detector's speed (issue 11's goal: at most 15 ms a 400x300
 frame on one core), what labelling a whole scene costs, and a training step in each precision.
 
-The network's weights do not change its speed, so an untrained one is timed; the frames are real
-renders of kitchen 0 (the busiest room type). Everything runs on one torch thread, as the services do,
-but for a training step timed on two as well (a detector run with the machine to itself takes both).
+The network's weights do not change its speed, so untrained variants are timed; but how many peaks
+pass the thresholds, and so what decoding and NMS cost, does depend on them, so `--weights` times a
+trained file too, exactly as labelling runs it (its own per-class thresholds and NMS), with and without
+its NMS. The frames are real renders of kitchen 0 (the busiest room type). Everything runs on one torch
+thread, as the services do, but for a training step timed on two as well (a detector run with the
+machine to itself takes both).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import torch
 from ctxnav.models.features import torch_threads
 from ctxnav.perception.centernet import CenterNet, DetectorConfig, decode, detection_loss, make_targets, preprocess
 from ctxnav.perception.dataset import render_frames
-from ctxnav.perception.learned import BATCH
+from ctxnav.perception.learned import BATCH, LearnedDetector
 from ctxnav.perception.training import AugmentConfig, augment, cpu_has_bfloat16
 from ctxnav.world.boxes import PIXELS
 from ctxnav.world.render import RenderConfig
@@ -30,6 +33,8 @@ VARIANTS = {  # name: what differs from the default DetectorConfig
     "input 0.8": {"input_scale": 0.8},
     "narrow": {"widths": (16, 24, 48, 96, 160), "head_width": 48},
     "wide": {"widths": (24, 48, 96, 160, 256), "head_width": 96},
+    # wider only at strides 16 and 32, where a channel costs least: more capacity for the same time
+    "deep-wide": {"widths": (16, 32, 64, 192, 320)},
     # CenterNet's own stride, for the small classes (4x the heat-map cells: 96x72 at 384x288)
     "stride 4": {"output_stride": 4},
     "stride 4, head 32": {"output_stride": 4, "head_width": 32},
@@ -69,6 +74,26 @@ def bench_inference(frames: np.ndarray, config: DetectorConfig, repeats: int) ->
         "ms_batch8": _median_ms(lambda: in_batches(8), repeats) / 32,  # labelling's batch (`learned.BATCH`)
         "ms_batch32": _median_ms(lambda: in_batches(32), repeats) / 32,
     }
+
+
+def bench_trained(frames: np.ndarray, weights: str) -> dict:
+    """A trained file's ms a frame as `LearnedDetector` labels (its thresholds, its NMS), at batch 1 and
+    8 (labelling's), then at batch 8 without NMS: what the NMS adds; and its detections a frame."""
+    detector = LearnedDetector(weights, show_progress=False)
+    nms_iou = detector.nms_iou
+
+    def in_batches(size: int) -> None:
+        for a in range(0, len(frames), size):
+            detector.detections(frames[a : a + size])
+
+    row = {"weights": str(weights), "nms_iou": nms_iou, "input": list(detector.config.input_size)}
+    row["parameters"] = sum(p.numel() for p in detector.model.parameters())
+    row["detections_a_frame"] = sum(len(d) for d in detector.detections(frames)) / len(frames)
+    row["ms_batch1"] = _median_ms(lambda: detector.detections(frames[:1]), 20)
+    row["ms_batch8"] = _median_ms(lambda: in_batches(8), 5) / len(frames)
+    detector.nms_iou = 0.0
+    row["ms_batch8_without_nms"] = _median_ms(lambda: in_batches(8), 5) / len(frames)
+    return row
 
 
 def bench_training(frames, config: DetectorConfig, repeats: int) -> dict:
@@ -123,7 +148,9 @@ def bench_scene(scene: Scene, config: DetectorConfig) -> dict:
     return {"scene": scene.name, "states": scene.num_states, "render_s": render, "network_s": network}
 
 
-def run(quick: bool = False) -> dict:
+def run(quick: bool = False, weights: str | None = None) -> dict:
+    if weights and quick:
+        raise ValueError("--weights times a file on the 400x300 frames it labels: drop --quick")
     torch.set_num_threads(1)
     render = RenderConfig(width=200, height=150) if quick else RenderConfig()
     world = WorldConfig(render=render)
@@ -134,6 +161,7 @@ def run(quick: bool = False) -> dict:
     repeats = 2 if quick else 5
     inference = {name: bench_inference(rgb, replace(base, **changes), repeats) for name, changes in VARIANTS.items()}
     return {
+        "trained": bench_trained(rgb, weights) if weights else None,
         "threads": 1,
         "frame": [render.width, render.height],
         "bfloat16_hardware": cpu_has_bfloat16(),
@@ -153,6 +181,12 @@ def table(result: dict) -> str:
         size = f"{r['input'][0]}x{r['input'][1]}"
         row = f"{name:<{width}} {r['parameters']:>8} {size:>9} {r['ms_batch1']:>13.1f}"
         lines.append(row + f" {r['ms_batch8']:>19.1f} {r['ms_batch32']:>20.1f}")
+    if t := result.get("trained"):
+        lines.append(
+            f"{t['weights']} ({t['parameters']} params, {t['detections_a_frame']:.1f} detections a frame):"
+            f" {t['ms_batch1']:.1f} ms at batch 1, {t['ms_batch8']:.1f} a frame at batch 8 with its NMS"
+            f" (IoU {t['nms_iou']}), {t['ms_batch8_without_nms']:.1f} without"
+        )
     lines.append("")
     for name, t in result["training"].items():
         bf16 = f"{t['bfloat16_ms']:.1f}" if t["bfloat16_ms"] is not None else "n/a (no bfloat16 hardware)"

@@ -6,6 +6,9 @@
 #   EVIDENCE (docs/evidence/issue11: where the metrics go), PICTURES (docs: Fig. 4's folder), EXTRA (more
 #   train flags). The 20,000-step run from scratch (2026-12-25) was
 #   RUN=runs/detector-20k STEPS=20000 THREADS=2 EVIDENCE=docs/evidence/issue11/scratch-20k
+#   and the deep-wide file (2026-12-25, the best so far) trained from its trunk with
+#   RUN=runs/detector-deep STEPS=20000 THREADS=2 EVIDENCE=docs/evidence/issue11/deep-wide \
+#   EXTRA="--widths 16 32 64 192 320 --init-from runs/detector-20k/detector.pt" (only train and test eval ran)
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 RUN=${RUN:-runs/detector}
