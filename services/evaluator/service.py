@@ -102,14 +102,15 @@ class EvaluatorService(Follower):
                 self.log.info("stopped while evaluating version %d: that evaluation is not reported", message.version)
                 return
             last_frames = message.frames
-            self.metrics.report(results)
-            write_reports(out, message.version, message.frames, results, experiment.model.name)
-            for split, modes in results.items():
-                publisher.put(wire.encode_evaluation(message.version, message.frames, split, modes))
+            # best.pt first: whoever sees this evaluation's reports or messages finds its weights kept
             if best is not None:
                 best.offer(
                     results[VALIDATION]["done"]["overall"]["spl"], model, experiment, message.version, message.frames
                 )
+            self.metrics.report(results)
+            write_reports(out, message.version, message.frames, results, experiment.model.name)
+            for split, modes in results.items():
+                publisher.put(wire.encode_evaluation(message.version, message.frames, split, modes))
             headline = results.get(HEADLINE, {}).get("done", {}).get("overall", {})
             self.log.info(
                 "evaluated version %d (%d frames) in %.0f s: %s: %s",
