@@ -54,6 +54,12 @@ def _median_ms(fn, repeats: int) -> float:
     return statistics.median(times) * 1e3
 
 
+def _in_batches(label, frames: np.ndarray, size: int) -> None:
+    """`label` every frame, `size` frames a call (the last call may have fewer)."""
+    for a in range(0, len(frames), size):
+        label(frames[a : a + size])
+
+
 def bench_inference(frames: np.ndarray, config: DetectorConfig, repeats: int) -> dict:
     """ms a frame, preprocessing and decoding included, at batch 1 (an actor's one view), 8 and 32 (a
     scene labelled in batches: which size is cheaper a frame)."""
@@ -63,16 +69,12 @@ def bench_inference(frames: np.ndarray, config: DetectorConfig, repeats: int) ->
         with torch.inference_mode():
             decode(net(preprocess(batch, config)), config, 0.3)
 
-    def in_batches(size: int) -> None:
-        for a in range(0, 32, size):
-            run(frames[a : a + size])
-
     return {
         "parameters": sum(p.numel() for p in net.parameters()),
         "input": list(config.input_size),
         "ms_batch1": _median_ms(lambda: run(frames[:1]), repeats * 4),
-        "ms_batch8": _median_ms(lambda: in_batches(8), repeats) / 32,  # labelling's batch (`learned.BATCH`)
-        "ms_batch32": _median_ms(lambda: in_batches(32), repeats) / 32,
+        "ms_batch8": _median_ms(lambda: _in_batches(run, frames, 8), repeats) / 32,  # labelling's (`learned.BATCH`)
+        "ms_batch32": _median_ms(lambda: _in_batches(run, frames, 32), repeats) / 32,
     }
 
 
@@ -80,19 +82,13 @@ def bench_trained(frames: np.ndarray, weights: str) -> dict:
     """A trained file's ms a frame as `LearnedDetector` labels (its thresholds, its NMS), at batch 1 and
     8 (labelling's), then at batch 8 without NMS: what the NMS adds; and its detections a frame."""
     detector = LearnedDetector(weights, show_progress=False)
-    nms_iou = detector.nms_iou
-
-    def in_batches(size: int) -> None:
-        for a in range(0, len(frames), size):
-            detector.detections(frames[a : a + size])
-
-    row = {"weights": str(weights), "nms_iou": nms_iou, "input": list(detector.config.input_size)}
+    row = {"weights": str(weights), "nms_iou": detector.nms_iou, "input": list(detector.config.input_size)}
     row["parameters"] = sum(p.numel() for p in detector.model.parameters())
     row["detections_a_frame"] = sum(len(d) for d in detector.detections(frames)) / len(frames)
     row["ms_batch1"] = _median_ms(lambda: detector.detections(frames[:1]), 20)
-    row["ms_batch8"] = _median_ms(lambda: in_batches(8), 5) / len(frames)
+    row["ms_batch8"] = _median_ms(lambda: _in_batches(detector.detections, frames, 8), 5) / len(frames)
     detector.nms_iou = 0.0
-    row["ms_batch8_without_nms"] = _median_ms(lambda: in_batches(8), 5) / len(frames)
+    row["ms_batch8_without_nms"] = _median_ms(lambda: _in_batches(detector.detections, frames, 8), 5) / len(frames)
     return row
 
 
