@@ -377,7 +377,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     config = config_from_flags(ReproduceConfig, args)
     if args.report:
         out, notes = Path(args.report_out), Path(args.notes)
-        write_text(out, render_report(config.run_dir, out, notes.read_text() if notes.exists() else None))
+        notes_text = notes.read_text() if notes.exists() else None
+        write_text(out, render_report(config.run_dir, out, notes_text, config.detector))
         print(f"wrote {out} from the results under {config.run_dir}")
         return 0
     from ctxnav.services.reproduce import PlanRunner

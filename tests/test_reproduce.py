@@ -124,11 +124,12 @@ def episodes_of(rooms: dict[str, float], n: int, seed: int) -> list[EpisodeStats
     return out
 
 
-def fake_result(folder: Path, label: str, rooms: dict[str, float], seed: int = 0) -> None:
+def fake_result(folder: Path, label: str, rooms: dict[str, float], seed: int = 0, detector: str = "gt") -> None:
     played = {split: {"done": episodes_of(rooms, 200, seed + k)} for k, split in enumerate(
         ("known_scenes_known_targets", "unseen_scenes_known_targets"))}  # fmt: skip
     results = {split: {mode: summarize(stats) for mode, stats in modes.items()} for split, modes in played.items()}
-    write_result(folder, {"label": label, "seed": seed, "results": results, "budget_frames": 1000}, played)
+    record = {"label": label, "seed": seed, "results": results, "budget_frames": 1000, "eval_detector": detector}
+    write_result(folder, record, played)
 
 
 def test_the_report_renders_with_missing_cells_and_checks_the_orderings(tmp_path):
@@ -171,6 +172,26 @@ def test_the_noise_model_claim_sets_noise_training_against_ground_truth_training
     fake_result(run / "cells/ours_gt_on_learned/seed0", tested, {"kitchen": 0.6})
     line = next(x for x in render_report(run, tmp_path / "results.md").splitlines() if "noise model beats" in x)
     assert line.endswith("| does not hold |")
+
+
+def test_results_of_two_learned_detectors_fill_the_paper_rows_with_the_one_named(tmp_path):
+    run, old, new = tmp_path / "run", "learned:runs/old/detector.pt", "learned:runs/new/detector.pt"
+    fake_result(run / "old/ours/seed0", "Ours", {"kitchen": 0.3}, detector=old)
+    fake_result(run / "new/ours/seed0", "Ours", {"kitchen": 0.6}, detector=new)
+    fake_result(run / "cells/ours_gt/seed0", "Ours (GT)", {"kitchen": 0.7})
+    with pytest.raises(ValueError, match="2 learned detectors .*--detector learned:PATH"):
+        render_report(run, tmp_path / "results.md")  # which detector Table I shows is never guessed
+    with pytest.raises(ValueError, match="no result here was evaluated with it"):
+        render_report(run, tmp_path / "results.md", detector="learned:runs/other.pt")
+    text = render_report(run, tmp_path / "results.md", detector=new)
+    assert "used `runs/new/detector.pt`" in text
+    table = text.split("### Unknown scenes & known objects")[1].split("###")[0]
+    paper_row = next(line for line in table.splitlines() if line.startswith("| Ours |"))
+    other_row = next(line for line in table.splitlines() if line.startswith("| Ours [runs/old/detector.pt] |"))
+    assert 55 < float(paper_row.split("|")[3].split()[0]) < 65  # the named detector's 60% (and the paper's figure)
+    assert 25 < float(other_row.split("|")[3].split()[0]) < 35 and "(" not in other_row.split("|")[3]
+    cost = next(line for line in text.splitlines() if "A learned detector costs success" in line)
+    assert "with ground truth vs 5" in cost  # Ours (GT) against the named detector's Ours (59.5%)
 
 
 def test_the_discretisation_claim_sets_the_same_weights_side_by_side(tmp_path):

@@ -142,7 +142,8 @@ class ReproduceConfig:
     metrics_port: int = 9100  # the cells' learner /metrics (evaluator +2, actors +10): move it beside another cluster
     eval_nice: int = 0  # the cells' evaluator niceness (0-19): an equal share, since its validation points choose
     # the reported weights and draw the curves (the cluster's default 10 leaves it a tenth of a core beside busy ones)
-    detector: str | None = None  # "learned:PATH": the detector of the Ours rows (without it they are left out)
+    detector: str | None = None  # "learned:PATH": the detector of the Ours rows (without it they are left out);
+    # with --report, the one whose results fill the paper's rows where results of several are under --run-dir
     noise_model: str | None = None  # "noisy:PATH": a `ctxnav detector fit-noise` model of that detector, for the
     # noise-trained row (without it that row is left out)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ctxnav.experiment import LEARNED
 from ctxnav.learning.plots import Line, curve_image
 from ctxnav.reproduce.paper import KNOWN, PAPER, PAPER_ORDER, ROOMS, UNSEEN, UNSEEN_TARGETS
 from ctxnav.reproduce.results import OUTCOMES, bootstrap_average, find_results, read_episodes, validation_points
@@ -65,11 +66,42 @@ class Figures:
     seeds: tuple[int, ...]  # the seeds pooled
 
 
-def collect(run_dir: str | Path) -> list[Row]:
-    """The rows found under `run_dir`, in the paper's order, then ours."""
+def evaluated_with(record: dict) -> str:
+    """The boxes a result was evaluated with: "gt" or "learned:PATH" (results older than `eval_detector`
+    name it only as their experiment's detector, which for them was the same)."""
+    return record.get("eval_detector") or record.get("experiment", {}).get("detector", "gt")
+
+
+def report_detector(records: list[dict], named: str | None) -> str | None:
+    """The learned detector whose results fill the paper's rows: `named`, or the only one the results
+    were evaluated with. Several and none named is an error, not a guess: which detector Table I shows
+    is the reader's first question."""
+    learned = sorted({d for d in map(evaluated_with, records) if d.startswith(LEARNED)})
+    if named is not None:
+        if learned and named not in learned:
+            raise ValueError(
+                f"reproduce --detector {named}: no result here was evaluated with it (they name {', '.join(learned)})"
+            )
+        return named
+    if len(learned) > 1:
+        raise ValueError(
+            f"the results were evaluated with {len(learned)} learned detectors ({', '.join(learned)}): name the"
+            " one for the paper's rows with --detector learned:PATH (the others' rows are shown apart, labelled"
+            " with their detector)"
+        )
+    return learned[0] if learned else None
+
+
+def collect(run_dir: str | Path, detector: str | None = None) -> list[Row]:
+    """The rows found under `run_dir`, in the paper's order, then ours. Results evaluated with a learned
+    detector other than the report's (`report_detector`) are rows of their own, labelled with it."""
     rows: dict[str, Row] = {}
-    for folder, record in find_results(run_dir):
-        label = record["label"]
+    found = find_results(run_dir)
+    primary = report_detector([record for _, record in found], detector)
+    for folder, record in found:
+        label, boxes = record["label"], evaluated_with(record)
+        if boxes.startswith(LEARNED) and boxes != primary:
+            label = f"{label} [{boxes.removeprefix(LEARNED)}]"
         row = rows.setdefault(label, Row(label, label in PAPER_ORDER))
         row.records.append(record)
         row.folders.append(folder)
@@ -425,12 +457,14 @@ def _gap_splits(get):
     return f"{fa.average[1]:.1f}% known vs {fb.average[1]:.1f}% unseen", fa.average[1] > fb.average[1] + 10
 
 
-def render_report(run_dir: str | Path, out: str | Path, notes: str | None = None) -> str:
+def render_report(run_dir: str | Path, out: str | Path, notes: str | None = None, detector: str | None = None) -> str:
     """docs/results.md's text from the results under `run_dir`; the curves go beside `out` as PNG.
-    `notes` (markdown written by hand: what the figures mean) go after the orderings."""
+    `notes` (markdown written by hand: what the figures mean) go after the orderings; `detector`
+    ("learned:PATH") picks the learned detector of the paper's rows where results name several."""
     from ctxnav.storage import write_image
 
-    rows = collect(run_dir)
+    rows = collect(run_dir, detector)
+    primary = report_detector([r for row in rows for r in row.records], detector)
     by_label = {r.label: r for r in rows}
 
     restricted: dict[tuple[str, tuple[int, ...]], Row] = {}
@@ -457,6 +491,12 @@ def render_report(run_dir: str | Path, out: str | Path, notes: str | None = None
         " Average success over seeds. A row run below the paper's 25 M frames says so in the table of cells.",
         "",
     ]
+    if primary is not None:
+        parts[-1:] = [
+            f"The rows that read a learned detector's boxes used `{primary.removeprefix(LEARNED)}`; results of"
+            " another detector are rows of their own, its weights file in brackets.",
+            "",
+        ]
     for mode, title in MODES.items():
         parts += [f"## {title}", ""]
         for split, split_title in SPLIT_TITLES.items():
