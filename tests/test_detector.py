@@ -283,6 +283,20 @@ def test_the_bench_times_a_trained_file_as_labelling_runs_it(frames, tmp_path):
         run(quick=True, weights=str(weights))
 
 
+def test_the_pretrained_trunk_is_timed_to_the_strides_a_detector_reads(frames):
+    from ctxnav.benchmarks.detector import PRETRAINED_STAGES, bench_pretrained_trunk
+    from ctxnav.models.efficientnet_lite import EfficientNetLite0
+
+    net = EfficientNetLite0().eval()
+    x = torch.rand(1, 3, 288, 384)
+    assert net.stages(x, PRETRAINED_STAGES["stride 16"]).shape == (1, 112, 18, 24)
+    assert net.stages(x, PRETRAINED_STAGES["stride 32"]).shape == (1, 320, 9, 12)
+    rgb = np.stack([frames.image(i) for i in range(8)])
+    row = bench_pretrained_trunk(rgb, TINY, 1)
+    assert row["input"] == list(TINY.input_size)
+    assert all(row[k]["ms_batch1"] > 0 and row[k]["ms_batch8"] > 0 for k in PRETRAINED_STAGES)
+
+
 def test_detections_become_box_rows_the_grid_reads():
     rows = detections_to_boxes(np.array([[3, 10.2, 5.0, 30.7, 25.5, 0.4], [7, 0, 0, 0.2, 0.2, 0.9]], np.float32))
     assert rows[:, CLASS_ID].tolist() == [7, 3]  # best score first

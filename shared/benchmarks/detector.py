@@ -19,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from ctxnav.models.efficientnet_lite import EfficientNetLite0
 from ctxnav.models.features import torch_threads
 from ctxnav.perception.centernet import CenterNet, DetectorConfig, decode, detection_loss, make_targets, preprocess
 from ctxnav.perception.dataset import render_frames
@@ -76,6 +77,28 @@ def bench_inference(frames: np.ndarray, config: DetectorConfig, repeats: int) ->
         "ms_batch8": _median_ms(lambda: _in_batches(run, frames, 8), repeats) / 32,  # labelling's (`learned.BATCH`)
         "ms_batch32": _median_ms(lambda: _in_batches(run, frames, 32), repeats) / 32,
     }
+
+
+PRETRAINED_STAGES = {"stride 16": 5, "stride 32": 7}  # EfficientNet-Lite0 stages a trunk would end after
+
+
+def bench_pretrained_trunk(frames: np.ndarray, config: DetectorConfig, repeats: int) -> dict:
+    """The ImageNet EfficientNet-Lite0 the project ships, as the detector's trunk (issue 11 allows it): its
+    convolutions alone on the detector's input, to stride 16 and to its end, ms a frame at batch 1 and 8. A
+    detector on it costs at least this, so it is ruled in or out against the 15 ms goal before training."""
+    net = EfficientNetLite0().fold_batchnorm().to(memory_format=torch.channels_last)  # weights: speed only
+
+    def timings(count: int) -> dict:
+        def run(batch: np.ndarray) -> None:
+            with torch.inference_mode():
+                net.stages(preprocess(batch, config), count)
+
+        return {
+            "ms_batch1": _median_ms(lambda: run(frames[:1]), repeats * 4),
+            "ms_batch8": _median_ms(lambda: _in_batches(run, frames, 8), repeats) / len(frames),
+        }
+
+    return {"input": list(config.input_size), **{name: timings(n) for name, n in PRETRAINED_STAGES.items()}}
 
 
 def bench_trained(frames: np.ndarray, weights: str) -> dict:
@@ -162,6 +185,7 @@ def run(quick: bool = False, weights: str | None = None) -> dict:
         "frame": [render.width, render.height],
         "bfloat16_hardware": cpu_has_bfloat16(),
         "inference": inference,
+        "pretrained_trunk": bench_pretrained_trunk(rgb, base, repeats),
         "training": {name: bench_training(frames, replace(base, **VARIANTS[name]), repeats) for name in TRAINED},
         "scene": bench_scene(Scene("bathroom", 0, world) if quick else kitchen, base),
     }
@@ -182,6 +206,14 @@ def table(result: dict) -> str:
             f"{t['weights']} ({t['parameters']} params, {t['detections_a_frame']:.1f} detections a frame):"
             f" {t['ms_batch1']:.1f} ms at batch 1, {t['ms_batch8']:.1f} a frame at batch 8 with its NMS"
             f" (IoU {t['nms_iou']}), {t['ms_batch8_without_nms']:.1f} without"
+        )
+    if p := result.get("pretrained_trunk"):
+        lines.append(
+            f"EfficientNet-Lite0 trunk alone (ImageNet; no head, no decoding), {p['input'][0]}x{p['input'][1]}: "
+            + "; ".join(
+                f"to {k} {p[k]['ms_batch1']:.1f} ms at batch 1, {p[k]['ms_batch8']:.1f} a frame at batch 8"
+                for k in PRETRAINED_STAGES
+            )
         )
     lines.append("")
     for name, t in result["training"].items():

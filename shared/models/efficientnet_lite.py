@@ -95,12 +95,17 @@ class EfficientNetLite0(nn.Module):
         self._bn1 = _bn(FEATURE_DIM)
         self._fc = nn.Linear(FEATURE_DIM, NUM_CLASSES)
 
+    def stages(self, x: torch.Tensor, count: int = len(LITE0_STAGES)) -> torch.Tensor:
+        """The stem and the first `count` stages' activations (5: stride 16, 112 channels; all 7: stride 32,
+        320 channels): what a detector would take as its trunk."""
+        x = F.relu6(self._bn0(self._conv_stem(x)))
+        for block in self._blocks[: sum(stage[0] for stage in LITE0_STAGES[:count])]:
+            x = block(x)
+        return x
+
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) normalised images -> (N, 1280): the global-average-pooled head activations."""
-        x = F.relu6(self._bn0(self._conv_stem(x)))
-        for block in self._blocks:
-            x = block(x)
-        return F.relu6(self._bn1(self._conv_head(x))).mean(dim=(2, 3))
+        return F.relu6(self._bn1(self._conv_head(self.stages(x)))).mean(dim=(2, 3))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """ImageNet logits (N, 1000); used to check that the weights are the pretrained ones."""
