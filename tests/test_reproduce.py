@@ -178,6 +178,7 @@ def test_results_of_two_learned_detectors_fill_the_paper_rows_with_the_one_named
     run, old, new = tmp_path / "run", "learned:runs/old/detector.pt", "learned:runs/new/detector.pt"
     fake_result(run / "old/ours/seed0", "Ours", {"kitchen": 0.3}, detector=old)
     fake_result(run / "new/ours/seed0", "Ours", {"kitchen": 0.6}, detector=new)
+    fake_result(run / "old/ours_no_context/seed0", "Ours (w/o context)", {"kitchen": 0.5}, detector=old)
     fake_result(run / "cells/ours_gt/seed0", "Ours (GT)", {"kitchen": 0.7})
     with pytest.raises(ValueError, match="2 learned detectors .*--detector learned:PATH"):
         render_report(run, tmp_path / "results.md")  # which detector Table I shows is never guessed
@@ -190,6 +191,10 @@ def test_results_of_two_learned_detectors_fill_the_paper_rows_with_the_one_named
     other_row = next(line for line in table.splitlines() if line.startswith("| Ours [runs/old/detector.pt] |"))
     assert 55 < float(paper_row.split("|")[3].split()[0]) < 65  # the named detector's 60% (and the paper's figure)
     assert 25 < float(other_row.split("|")[3].split()[0]) < 35 and "(" not in other_row.split("|")[3]
+    labels = [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| ")]
+    assert labels[-2:] == [  # after every row of the named detector, the other's in the plan's order
+        "| Ours [runs/old/detector.pt]", "| Ours (w/o context) [runs/old/detector.pt]",
+    ]  # fmt: skip
     cost = next(line for line in text.splitlines() if "A learned detector costs success" in line)
     assert "with ground truth vs 5" in cost  # Ours (GT) against the named detector's Ours (59.5%)
 

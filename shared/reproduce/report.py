@@ -96,17 +96,19 @@ def collect(run_dir: str | Path, detector: str | None = None) -> list[Row]:
     """The rows found under `run_dir`, in the paper's order, then ours. Results evaluated with a learned
     detector other than the report's (`report_detector`) are rows of their own, labelled with it."""
     rows: dict[str, Row] = {}
+    place: dict[str, tuple] = {}  # label -> sort key: the primary rows, then each other detector's alike
+    order = {label: k for k, label in enumerate(PAPER_ORDER)}
     found = find_results(run_dir)
     primary = report_detector([record for _, record in found], detector)
     for folder, record in found:
-        label, boxes = record["label"], evaluated_with(record)
-        if boxes.startswith(LEARNED) and boxes != primary:
-            label = f"{label} [{boxes.removeprefix(LEARNED)}]"
+        base, boxes = record["label"], evaluated_with(record)
+        other = boxes if boxes.startswith(LEARNED) and boxes != primary else ""
+        label = f"{base} [{other.removeprefix(LEARNED)}]" if other else base
+        place.setdefault(label, (other, order.get(base, len(order)), base))
         row = rows.setdefault(label, Row(label, label in PAPER_ORDER))
         row.records.append(record)
         row.folders.append(folder)
-    order = {label: k for k, label in enumerate(PAPER_ORDER)}
-    return sorted(rows.values(), key=lambda r: (order.get(r.label, len(order)), r.label))
+    return sorted(rows.values(), key=lambda r: place[r.label])
 
 
 def figures(row: Row, split: str, mode: str) -> Figures | None:
@@ -171,7 +173,8 @@ def table(rows: list[Row], split: str, mode: str) -> list[str]:
     shown = [r for r in rows if figures(r, split, mode) is not None or r.label in paper]
     shown += [Row(label, True) for label in PAPER_ORDER if label in paper and label not in {r.label for r in rows}]
     order = {label: k for k, label in enumerate(PAPER_ORDER)}
-    shown.sort(key=lambda r: (order.get(r.label, len(order)), r.label))
+    place = {r.label: k for k, r in enumerate(rows)}  # `collect`'s order past the paper's rows
+    shown.sort(key=lambda r: (order.get(r.label, len(order)), place.get(r.label, -1)))
     if not shown:
         return []
     head = [f"{room.replace('_', ' ')} {m}" for room in ROOMS for m in ("SPL", "Success")]
