@@ -22,6 +22,7 @@ from ctxnav.learning.rollout import EpisodeStats
 from ctxnav.reproduce.plan import ReproduceConfig, evaluated_detector, get_row, plan_cells
 from ctxnav.reproduce.report import PALETTE, render_report, row_look
 from ctxnav.reproduce.results import (
+    EPISODES_FILE,
     OFFERED_FILE,
     RESULT_FILE,
     bootstrap_average,
@@ -130,6 +131,18 @@ def fake_result(folder: Path, label: str, rooms: dict[str, float], seed: int = 0
     results = {split: {mode: summarize(stats) for mode, stats in modes.items()} for split, modes in played.items()}
     record = {"label": label, "seed": seed, "results": results, "budget_frames": 1000, "eval_detector": detector}
     write_result(folder, record, played)
+
+
+def test_episodes_keep_their_scene_and_target_and_older_files_still_read(tmp_path):
+    fake_result(tmp_path / "new", "Ours (GT)", {"kitchen": 0.5, "bedroom": 0.5})
+    episodes = read_episodes(tmp_path / "new", "unseen_scenes_known_targets", "done")
+    assert set(episodes.scenes) == {"kitchen_025", "bedroom_025"} and set(episodes.targets) == {"Bowl"}
+    assert len(episodes.scenes) == len(episodes.targets) == len(episodes.rooms) == 400
+    with np.load(tmp_path / "new" / EPISODES_FILE, allow_pickle=False) as data:  # as results were written before
+        older = {k: data[k] for k in data.files if not k.endswith(("__scenes", "__targets"))}
+    np.savez_compressed(tmp_path / "new" / EPISODES_FILE, **older)
+    episodes = read_episodes(tmp_path / "new", "unseen_scenes_known_targets", "done")
+    assert episodes.scenes is None and episodes.targets is None and len(episodes.rooms) == 400
 
 
 def test_the_report_renders_with_missing_cells_and_checks_the_orderings(tmp_path):

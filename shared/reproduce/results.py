@@ -2,8 +2,9 @@
 human-play report or a learned detector's evaluation) writes for the report to read.
 
 A result is a folder holding `result.json` (the row's label, seed, evaluation summaries, budget,
-command, machine, wall times) and `episodes.npz` (every evaluated episode's room type, success and
-SPL term, per split and mode), so the report can put bootstrap intervals on any figure. The report
+command, machine, wall times) and `episodes.npz` (every evaluated episode's room type, success, SPL
+term, outcome, scene and target, per split and mode), so the report can put bootstrap intervals on any
+figure and a reader can break a row down by scene or target. The report
 takes every `result.json` under the run folder, whoever wrote it.
 """
 
@@ -29,6 +30,7 @@ OFFERED_FILE = "final-offered.json"  # in a trained cell: its final weights scor
 RESULT_FORMAT = 1  # bump when the layout of result.json or episodes.npz changes
 OUTCOMES = (SUCCESS, DONE_FAILURE, LOST_FAILURE)
 Played = dict[str, dict[str, list[EpisodeStats]]]  # split -> mode -> episodes
+REQUIRED, DETAILS = ("rooms", "success", "spl", "outcome"), ("scenes", "targets")  # episodes.npz's arrays
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,8 @@ class Episodes:
     success: np.ndarray  # (n,) bool
     spl: np.ndarray  # (n,) float: the episode's SPL term
     outcome: np.ndarray  # (n,) int: index into OUTCOMES
+    scenes: np.ndarray | None = None  # (n,) str: scene name of each episode (None: written before they were kept)
+    targets: np.ndarray | None = None  # (n,) str: target class of each episode (None: as `scenes`)
 
     @classmethod
     def of(cls, stats: Iterable[EpisodeStats]) -> Episodes:
@@ -48,6 +52,8 @@ class Episodes:
             np.array([e.outcome == SUCCESS for e in stats], dtype=bool),
             np.array([e.spl for e in stats], dtype=np.float64),
             np.array([OUTCOMES.index(e.outcome) for e in stats], dtype=np.int8),
+            np.array([e.scene for e in stats], dtype=str),
+            np.array([e.target for e in stats], dtype=str),
         )
 
 
@@ -79,21 +85,24 @@ def write_result(folder: str | Path, record: dict, played: Played) -> Path:
     for split, modes in played.items():
         for mode, stats in modes.items():
             ep = Episodes.of(stats)
-            for name in ("rooms", "success", "spl", "outcome"):
+            for name in (*REQUIRED, *DETAILS):
                 arrays[_key(split, mode, name)] = getattr(ep, name)
     write_npz(folder / EPISODES_FILE, {"format": RESULT_FORMAT}, arrays, compress=True)  # evidence kept in git
     return write_json(folder / RESULT_FILE, {"format": RESULT_FORMAT, **record})
 
 
 def read_episodes(folder: str | Path, split: str, mode: str) -> Episodes | None:
-    """The episodes of one split and mode of a result folder (None if it has none)."""
+    """The episodes of one split and mode of a result folder (None if it has none); older files hold no
+    scenes and targets (those fields are None)."""
     path = Path(folder) / EPISODES_FILE
-    names = tuple(_key(split, mode, n) for n in ("rooms", "success", "spl", "outcome"))
-    try:
-        data = read_npz(path, {"format": RESULT_FORMAT}, names)
-    except CacheError:  # missing, corrupt, another format, or no such split and mode
-        return None
-    return Episodes(*(data[n] for n in names))
+    for fields in ((*REQUIRED, *DETAILS), REQUIRED):
+        names = tuple(_key(split, mode, n) for n in fields)
+        try:
+            data = read_npz(path, {"format": RESULT_FORMAT}, names)
+        except CacheError:  # missing, corrupt, another format, no such split and mode (or no details)
+            continue
+        return Episodes(*(data[n] for n in names))
+    return None
 
 
 def validation_points(folder: str | Path) -> list[tuple[int, dict]]:
