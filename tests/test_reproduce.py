@@ -340,8 +340,11 @@ def test_the_broad_rooms_claim_is_checked_for_the_paper_rows_and_for_the_grid_on
     def claims() -> list[str]:
         return [x for x in render_report(run, tmp_path / "results.md").splitlines() if "in the broad rooms" in x]
 
-    paper, grid = claims()
+    paper, grid, semantic = claims()
     assert paper.endswith("| not run |") and "grid-only" in grid and grid.endswith("| holds |")
+    assert "semantic embedding" in semantic and semantic.endswith("| not run |")
+    fake_result(run / "cells/ours_grid_semantic/seed0", "ours_grid, semantic embedding (ours)", below)
+    assert claims()[2].endswith("| does not hold |")
     assert "living room" in grid and "bedroom" in grid and "kitchen" not in grid.split("|")[2]
     fake_result(run / "cells/ours_grid_no_context/seed0", "ours_grid w/o context (ours)", {**below, "living_room": 0.8})
     assert claims()[1].endswith("| does not hold |")

@@ -87,6 +87,9 @@ ROWS: tuple[Row, ...] = (
         embedding="spatial",
         paper=False,
     ),
+    # The same grid-only model with the semantic embedding Ours (GT) reads: does the embedding, not the model,
+    # decide whether context beats the target-only grid?
+    Row("ours_grid_semantic", "ours_grid, semantic embedding (ours)", "ours_grid", paper=False),
     Row(
         "ours_gt_025",
         "Ours (GT) @ 0.25m",

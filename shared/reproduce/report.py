@@ -433,6 +433,8 @@ CLAIMS = (
           " 39.7, 49.0 vs 38.3)", _broad_rooms("Ours (GT)", "Ours (GT & w/o context)")),
     Claim("The same for grid-only models (ours): ours_grid above ours_grid w/o context in the broad rooms",
           _broad_rooms("ours_grid (ours, not the paper's)", "ours_grid w/o context (ours)")),
+    Claim("The same with the semantic embedding (ours): ours_grid, semantic embedding above ours_grid w/o context in"
+          " the broad rooms", _broad_rooms("ours_grid, semantic embedding (ours)", "ours_grid w/o context (ours)")),
     Claim("Known scenes far easier than unseen ones for Ours (GT) (paper 95.7 vs 55.9)",
           lambda get: _gap_splits(get)),
     Claim("Without the Done signal success rises (paper Ours (GT) 71.8 vs 55.9)", _no_done_easier),
