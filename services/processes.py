@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -124,9 +125,34 @@ def start_service(
     return ServiceProcess(name, command, log_path or Path(folder) / f"{name}.log", **options)
 
 
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now (for Zenoh endpoints and /metrics)."""
+EPHEMERAL_PORTS = Path("/proc/sys/net/ipv4/ip_local_port_range")  # Linux: the ports bind(0) and connect() take
+FREE_PORT_SPAN = 16384  # free_port draws from this many ports just below that range
+
+
+def port_free(port: int) -> bool:
+    """Whether a TCP port can be bound on 127.0.0.1 now."""
     with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now (for Zenoh endpoints and /metrics), drawn at random from just
+    below the kernel's ephemeral range. A port from inside that range (what bind(0) gives) can be taken by any
+    process's outgoing connection or bind(0) between this check and the service's own bind, which a parallel
+    test run showed as "Address already in use"; a port below it only by another explicit choice."""
+    try:
+        low = int(EPHEMERAL_PORTS.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        low = 32768  # Linux's default low bound; elsewhere a taken port is skipped all the same
+    candidates = range(max(1024, low - FREE_PORT_SPAN), low)
+    for port in random.SystemRandom().sample(candidates, min(200, len(candidates))):
+        if port_free(port):
+            return port
+    with socket.socket() as s:  # none free below the range (or no room below it): the kernel's choice
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 

@@ -22,7 +22,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,7 +36,7 @@ from ctxnav.experiment import ExperimentConfig
 from ctxnav.learning.plots import Line, curve_image
 from ctxnav.services import throughput
 from ctxnav.services.launcher import LAUNCHER_OFFSET
-from ctxnav.services.processes import child_services, free_port, scrape_samples
+from ctxnav.services.processes import child_services, free_port, port_free, scrape_samples
 from ctxnav.storage import write_image, write_json
 from ctxnav.world.cache import default_cache_dir
 from ctxnav.world.render import RenderConfig
@@ -140,17 +139,8 @@ def _free_port_block() -> int:
     """A learner /metrics port whose cluster ports (itself, +1, +2, +10 on) are free now."""
     while True:
         port = free_port()
-        if port < 65000 and all(_port_free(port + k) for k in (1, 2, *range(10, 26))):
+        if port < 65000 and all(port_free(port + k) for k in (1, 2, *range(10, 26))):
             return port
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 def _value(samples: dict | None, name: str) -> float | None:

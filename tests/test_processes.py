@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -11,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from ctxnav.services.processes import ServiceProcess
+from ctxnav.services.processes import EPHEMERAL_PORTS, ServiceProcess, free_port, port_free
 
 PARENT = r"""
 import sys, time
-from ctxnav.services.processes import ServiceProcess
+from ctxnav.services.processes import EPHEMERAL_PORTS, ServiceProcess, free_port, port_free
 child = (
     "import signal, sys, time;"
     "signal.signal(signal.SIGTERM, lambda *a: (open(sys.argv[1], 'w').write('term'), sys.exit(0)));"
@@ -78,3 +79,16 @@ def test_a_niced_service_in_a_session_of_its_own_nices_its_session_too(tmp_path)
         for process in started.values():
             process.kill()
             process.wait()
+
+
+def test_free_ports_are_bindable_and_below_the_kernels_ephemeral_range():
+    """Ports the kernel hands out for bind(0) and outgoing connections can be taken between free_port's check
+    and a service's bind, so free_port stays below them."""
+    low = int(EPHEMERAL_PORTS.read_text().split()[0]) if EPHEMERAL_PORTS.exists() else 32768
+    ports = {free_port() for _ in range(20)}
+    assert len(ports) > 1, "free_port always gave the same port"
+    for port in ports:
+        assert 1024 <= port < low and port_free(port)
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", ports.pop()))
+        assert not port_free(held.getsockname()[1])
