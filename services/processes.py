@@ -139,15 +139,20 @@ def port_free(port: int) -> bool:
     return True
 
 
+def ephemeral_low() -> int:
+    """The lowest port of the kernel's ephemeral range (Linux's default where it cannot be read)."""
+    try:
+        return int(EPHEMERAL_PORTS.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768  # elsewhere the range differs, and free_port skips a taken port all the same
+
+
 def free_port() -> int:
     """A TCP port free on 127.0.0.1 right now (for Zenoh endpoints and /metrics), drawn at random from just
     below the kernel's ephemeral range. A port from inside that range (what bind(0) gives) can be taken by any
     process's outgoing connection or bind(0) between this check and the service's own bind, which a parallel
     test run showed as "Address already in use"; a port below it only by another explicit choice."""
-    try:
-        low = int(EPHEMERAL_PORTS.read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        low = 32768  # Linux's default low bound; elsewhere a taken port is skipped all the same
+    low = ephemeral_low()
     candidates = range(max(1024, low - FREE_PORT_SPAN), low)
     for port in random.SystemRandom().sample(candidates, min(200, len(candidates))):
         if port_free(port):

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from ctxnav.services.processes import EPHEMERAL_PORTS, ServiceProcess, free_port, port_free
+from ctxnav.services.processes import ServiceProcess, ephemeral_low, free_port, port_free
 
 PARENT = r"""
 import sys, time
-from ctxnav.services.processes import EPHEMERAL_PORTS, ServiceProcess, free_port, port_free
+from ctxnav.services.processes import ServiceProcess
 child = (
     "import signal, sys, time;"
     "signal.signal(signal.SIGTERM, lambda *a: (open(sys.argv[1], 'w').write('term'), sys.exit(0)));"
@@ -84,7 +84,7 @@ def test_a_niced_service_in_a_session_of_its_own_nices_its_session_too(tmp_path)
 def test_free_ports_are_bindable_and_below_the_kernels_ephemeral_range():
     """Ports the kernel hands out for bind(0) and outgoing connections can be taken between free_port's check
     and a service's bind, so free_port stays below them."""
-    low = int(EPHEMERAL_PORTS.read_text().split()[0]) if EPHEMERAL_PORTS.exists() else 32768
+    low = ephemeral_low()
     ports = {free_port() for _ in range(20)}
     assert len(ports) > 1, "free_port always gave the same port"
     for port in ports:
